@@ -1,0 +1,48 @@
+# priorpose: two commands do all set-up on a fresh machine.
+#   make demo   create/refresh the environment, install, run the demo on an embedded scene
+#   make test   create/refresh the environment, install, run ruff and the test suite
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+PIP    := $(PY) -m pip
+STAMP  := $(VENV)/.installed.stamp
+# System libraries: Open3D's wheel links libusb-1.0; MuJoCo's offscreen renderer uses EGL/OSMesa.
+SYSTEM_PACKAGES := libusb-1.0-0 libgl1 libegl1 libosmesa6
+OUT ?= outputs/demo
+
+.PHONY: demo test lint system-deps env clean
+
+demo: env
+	$(VENV)/bin/priorpose demo --out $(OUT)
+
+test: env
+	$(VENV)/bin/ruff check priorpose plugins tests examples
+	OMP_NUM_THREADS=2 $(PY) -m pytest -q -p no:cacheprovider tests plugins/priorpose-geometric/tests
+
+lint: env
+	$(VENV)/bin/ruff check priorpose plugins tests examples
+
+system-deps:
+	@missing=""; for p in $(SYSTEM_PACKAGES); do \
+	  dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
+	    echo "installing system packages:$$missing"; \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing) >/dev/null; \
+	  else \
+	    echo "missing system packages:$$missing -- run: sudo apt-get install -y$$missing"; \
+	  fi; \
+	fi
+
+env: system-deps $(STAMP)
+
+$(STAMP): pyproject.toml plugins/priorpose-geometric/pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	# CPU build of torch first (plain `torch` could pull a multi-GB CUDA build).
+	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e ".[grasp,test]" -e plugins/priorpose-geometric
+	touch $(STAMP)
+
+clean:
+	rm -rf $(VENV) outputs

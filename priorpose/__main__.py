@@ -1,0 +1,5 @@
+import sys
+
+from priorpose.cli import main
+
+sys.exit(main())

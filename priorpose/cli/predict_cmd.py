@@ -1,0 +1,67 @@
+"""``priorpose predict``: estimate poses on image files, write JSON and an overlay PNG."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("predict", help="estimate poses on an RGB-D frame from files")
+    p.add_argument("--color", required=True, help="colour image (PNG/JPEG)")
+    p.add_argument("--depth", required=True, help="depth PNG (uint16, --depth-scale units per m)")
+    p.add_argument("--intrinsics", required=True,
+                   help="JSON with fx, fy, cx, cy, width, height; or 'camera25' / 'real275'")
+    p.add_argument("--masks", default=None,
+                   help="label PNG: each value other than 0 and 255 is one instance (ascending "
+                        "ids); omit to run the configured segmenter")
+    p.add_argument("--categories", default=None,
+                   help="comma-separated category per instance, in ascending id order")
+    p.add_argument("--config", default=None, help="config file or preset (default: 'default')")
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--device", default=None)
+    p.add_argument("--depth-scale", type=float, default=1000.0)
+    p.add_argument("--out", default="outputs/predict", help="output folder")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    from PIL import Image
+
+    from priorpose import CameraIntrinsics, Detection, PoseEstimator, RGBDFrame
+    from priorpose.errors import InvalidInputError
+    from priorpose.viz import draw_poses
+
+    presets = {"camera25": CameraIntrinsics.camera25, "real275": CameraIntrinsics.real275}
+    K = presets[args.intrinsics]() if args.intrinsics in presets else \
+        CameraIntrinsics.load(args.intrinsics)
+    frame = RGBDFrame.from_files(args.color, args.depth, K, depth_scale=args.depth_scale)
+    detections = None
+    if args.masks:
+        if not Path(args.masks).is_file():
+            raise InvalidInputError(f"mask file not found: {args.masks}")
+        labels = np.asarray(Image.open(args.masks))
+        if labels.ndim == 3:
+            labels = labels[..., 0]
+        ids = [int(i) for i in np.unique(labels) if i not in (0, 255)]
+        cats = args.categories.split(",") if args.categories else [None] * len(ids)
+        if len(cats) != len(ids):
+            raise InvalidInputError(
+                f"{len(ids)} instances in {args.masks} (ids {ids}) but {len(cats)} categories given"
+            )
+        detections = [Detection(labels == i, c) for i, c in zip(ids, cats)]
+    overrides = {k: v for k, v in (("checkpoint", args.checkpoint), ("device", args.device)) if v}
+    est = PoseEstimator.from_config(args.config, **overrides)
+    poses = est.predict(frame, detections)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "poses.json").write_text(json.dumps([p.to_dict() for p in poses], indent=2))
+    Image.fromarray(draw_poses(frame.color, K, poses)).save(out / "overlay.png")
+    for i, p in enumerate(poses):
+        desc = (f"t=({p.translation[0]:+.3f},{p.translation[1]:+.3f},{p.translation[2]:+.3f}) m "
+                f"size=({p.size[0]:.3f},{p.size[1]:.3f},{p.size[2]:.3f}) m") if p.ok else p.message
+        print(f"[{i}] {p.category:<8} {p.status.value:<15} {desc}")
+    print(f"wrote {out / 'poses.json'} and {out / 'overlay.png'}")
+    return 0

@@ -1,0 +1,151 @@
+"""The result for one object: a similarity transform from NOCS to the camera, and a size.
+
+Convention: ``p_cam = ||s|| * R @ p_nocs + t`` (column vectors), ``R`` in SO(3) rotates the
+NOCS canonical frame into the OpenCV camera frame, ``t`` is the position of the NOCS origin
+(the centre of the tight box) in metres, and ``s`` are the metric extents of the tight box
+along the object's canonical x, y, z axes (metres).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from priorpose.checks import check_shape
+from priorpose.errors import InvalidInputError
+
+__all__ = ["PoseStatus", "ObjectPose"]
+
+
+class PoseStatus(enum.StrEnum):
+    """Why a pose is (or is not) available."""
+
+    OK = "ok"
+    TOO_FEW_POINTS = "too_few_points"
+    EMPTY_MASK = "empty_mask"
+    UNKNOWN_CATEGORY = "unknown_category"
+    BACKEND_FAILED = "backend_failed"
+
+
+_BOX_SIGNS = np.array(
+    [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
+)
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectPose:
+    """The estimate for one detection.
+
+    Attributes:
+        category: category name.
+        rotation: ``(3, 3)`` R, NOCS frame to camera frame.
+        translation: ``(3,)`` t in metres, camera frame.
+        size: ``(3,)`` metric extents (m) of the tight box along canonical x, y, z.
+        score: confidence in [0, 1] (the detection score unless the backend says otherwise).
+        status: :class:`PoseStatus`; the pose fields are only meaningful when ``ok``.
+        message: a human-readable reason when the status is not ``ok``.
+        extras: backend-specific outputs, e.g. ``"nocs"`` ``(N, 3)`` predicted NOCS of the
+            observed points, ``"model_points"`` ``(M, 3)`` reconstructed canonical points,
+            ``"reliability"`` ``(N,)``, ``"timings_ms"``, ``"refine"``.
+    """
+
+    category: str
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    size: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    score: float = 1.0
+    status: PoseStatus = PoseStatus.OK
+    message: str = ""
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        R = np.asarray(self.rotation, dtype=np.float64)
+        t = np.asarray(self.translation, dtype=np.float64)
+        s = np.asarray(self.size, dtype=np.float64)
+        check_shape(R, "3 3", name="rotation")
+        check_shape(t, "3", name="translation")
+        check_shape(s, "3", name="size")
+        object.__setattr__(self, "rotation", R)
+        object.__setattr__(self, "translation", t)
+        object.__setattr__(self, "size", s)
+        object.__setattr__(self, "status", PoseStatus(self.status))
+        if self.status is PoseStatus.OK:
+            if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)) and np.all(np.isfinite(s))):
+                raise InvalidInputError("an ok pose must have finite rotation, translation, size")
+            if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+                raise InvalidInputError("rotation must be a proper rotation matrix (R^T R = I, det 1)")
+            if np.any(s < 0):
+                raise InvalidInputError(f"size must be non-negative, got {s}")
+
+    @classmethod
+    def failure(cls, category: str | None, status: PoseStatus, message: str,
+                score: float = 0.0) -> ObjectPose:
+        """A pose-less result explaining why no pose was estimated."""
+        return cls(category or "unknown", np.eye(3), np.zeros(3), np.zeros(3), score,
+                   status, message)
+
+    @property
+    def ok(self) -> bool:
+        return self.status is PoseStatus.OK
+
+    @property
+    def scale(self) -> float:
+        """``||s||``: the factor from NOCS units to metres."""
+        return float(np.linalg.norm(self.size))
+
+    @property
+    def T_cam_from_obj(self) -> np.ndarray:
+        """``(4, 4)`` rigid transform from the metric object frame to the camera frame."""
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.rotation, self.translation
+        return T
+
+    @property
+    def sRT(self) -> np.ndarray:
+        """``(4, 4)`` similarity from NOCS coordinates to the camera frame (NOCS ``RTs``)."""
+        T = self.T_cam_from_obj
+        T[:3, :3] *= self.scale
+        return T
+
+    def nocs_to_cam(self, points_nocs: np.ndarray) -> np.ndarray:
+        """Map ``(N, 3)`` NOCS points to ``(N, 3)`` camera-frame points (m)."""
+        return self.scale * np.asarray(points_nocs) @ self.rotation.T + self.translation
+
+    def cam_to_nocs(self, points_cam: np.ndarray) -> np.ndarray:
+        """Map ``(N, 3)`` camera-frame points (m) to ``(N, 3)`` NOCS coordinates."""
+        return (np.asarray(points_cam) - self.translation) @ self.rotation / max(self.scale, 1e-12)
+
+    def box_corners_cam(self) -> np.ndarray:
+        """``(8, 3)`` corners of the metric tight box in the camera frame (m).
+
+        Corner ``i`` has signs ``(sx, sy, sz)`` = bits of ``i`` (x slowest), times size / 2.
+        """
+        return (_BOX_SIGNS * self.size / 2) @ self.rotation.T + self.translation
+
+    def replace(self, **changes: Any) -> ObjectPose:
+        """A copy with some fields changed (``dataclasses.replace``)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serializable summary (extras reduced to their scalar/list-friendly entries)."""
+        extras = {}
+        for k, v in self.extras.items():
+            if isinstance(v, (int, float, str, bool)) or v is None:
+                extras[k] = v
+            elif isinstance(v, dict) and all(
+                isinstance(x, (int, float, str, bool)) or x is None for x in v.values()
+            ):
+                extras[k] = v
+        return {
+            "category": self.category,
+            "status": self.status.value,
+            "message": self.message,
+            "score": self.score,
+            "rotation": self.rotation.tolist(),
+            "translation_m": self.translation.tolist(),
+            "size_m": self.size.tolist(),
+            "extras": extras,
+        }

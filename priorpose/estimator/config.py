@@ -1,0 +1,196 @@
+"""The estimator configuration: which backend, priors, checkpoint and stages to use.
+
+A configuration is a YAML/TOML file, a dict, or a preset name (``priorpose/configs/presets``).
+Component entries take a name alone or a mapping with the name and the component's own
+parameters::
+
+    backend: {name: geometric, icp_iterations: 30}
+    segmenter: tabletop
+    refine: {method: icp, with_scale: true}
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from priorpose.errors import ConfigError, UnknownNameError
+
+__all__ = ["ComponentConfig", "EstimatorConfig", "PRESET_DIR", "available_presets", "load_config"]
+
+PRESET_DIR = Path(__file__).resolve().parent.parent / "configs" / "presets"
+
+
+@dataclass(frozen=True)
+class ComponentConfig:
+    """A registered component by name, with its keyword parameters."""
+
+    name: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def parse(cls, value: Any, where: str, name_key: str = "name") -> ComponentConfig | None:
+        if value is None or value is False:
+            return None
+        if isinstance(value, str):
+            return cls(value)
+        if isinstance(value, ComponentConfig):
+            return value
+        if isinstance(value, Mapping):
+            d = dict(value)
+            if name_key not in d:
+                raise ConfigError(f"{where} needs a {name_key!r} key, got keys {sorted(d)}")
+            name = d.pop(name_key)
+            if not isinstance(name, str):
+                raise ConfigError(f"{where}.{name_key} must be a string, got {name!r}")
+            return cls(name, d)
+        raise ConfigError(f"{where} must be a name or a mapping, got {type(value).__name__}")
+
+    def to_dict(self, name_key: str = "name") -> dict[str, Any]:
+        return {name_key: self.name, **self.params}
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Everything :class:`~priorpose.estimator.PoseEstimator` needs.
+
+    Attributes:
+        backend: the pose backend and its parameters.
+        checkpoint: weights file for learned backends (relative paths resolve against the
+            config file's folder); None uses the backend's default.
+        device: torch device for learned components.
+        priors: ``"default"`` (the shipped priors), a folder of ``.npz`` priors, one ``.npz``,
+            or an SPD-style ``(6, N, 3)`` ``.npy``.
+        categories: restrict to these categories (None: every category with a prior).
+        segmenter: proposes masks when ``predict`` gets no detections (None: masks required).
+        classifier: labels class-agnostic detections (None: categories required).
+        refine: optional refinement stage, e.g. ``{method: icp}``.
+        n_points: observed points per object (a learned backend may impose its own).
+        crop_size: side of the image crop (a learned backend may impose its own).
+        min_points: objects with fewer valid depth pixels get status ``too_few_points``.
+        seed: seed of the point sampling (predictions are deterministic for a seed).
+    """
+
+    backend: ComponentConfig = field(default_factory=lambda: ComponentConfig("geometric"))
+    checkpoint: str | None = None
+    device: str = "cpu"
+    priors: str = "default"
+    categories: tuple[str, ...] | None = None
+    segmenter: ComponentConfig | None = field(default_factory=lambda: ComponentConfig("tabletop"))
+    classifier: ComponentConfig | None = None
+    refine: ComponentConfig | None = None
+    n_points: int = 1024
+    crop_size: int = 224
+    min_points: int = 32
+    seed: int = 0
+    source: str = ""  # where the config came from (not a user key)
+
+    @classmethod
+    def keys(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls) if f.name != "source"]
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "", base_dir: Path | None = None
+                  ) -> EstimatorConfig:
+        """Validate a mapping; unknown keys raise :class:`ConfigError` listing the valid ones."""
+        if not isinstance(d, Mapping):
+            raise ConfigError(f"a config must be a mapping, got {type(d).__name__}")
+        unknown = sorted(set(d) - set(cls.keys()))
+        if unknown:
+            raise ConfigError(f"unknown config key(s) {unknown} in {source or 'config'}. "
+                              f"Valid: {cls.keys()}")
+        kw: dict[str, Any] = dict(d)
+        backend = ComponentConfig.parse(kw.get("backend", "geometric"), "backend")
+        if backend is None:
+            raise ConfigError("backend is required")
+        kw["backend"] = backend
+        for key in ("segmenter", "classifier"):
+            if key in kw:
+                kw[key] = ComponentConfig.parse(kw[key], key)
+        if "refine" in kw:
+            kw["refine"] = ComponentConfig.parse(kw["refine"], "refine", name_key="method")
+        for key in ("n_points", "crop_size", "min_points", "seed"):
+            if key in kw and (not isinstance(kw[key], int) or isinstance(kw[key], bool)
+                              or kw[key] < (0 if key == "seed" else 1)):
+                raise ConfigError(f"{key} must be a positive integer, got {kw[key]!r}")
+        if kw.get("categories") is not None:
+            cats = kw["categories"]
+            if isinstance(cats, str) or not all(isinstance(c, str) for c in cats):
+                raise ConfigError(f"categories must be a list of names, got {cats!r}")
+            kw["categories"] = tuple(cats)
+        for key in ("checkpoint", "priors"):
+            v = kw.get(key)
+            if v is not None and not isinstance(v, (str, Path)):
+                raise ConfigError(f"{key} must be a path string, got {v!r}")
+            if v is not None and base_dir is not None and v != "default":
+                p = Path(v).expanduser()
+                kw[key] = str(p if p.is_absolute() else (base_dir / p))
+            elif v is not None:
+                kw[key] = str(v)
+        if not isinstance(kw.get("device", "cpu"), str):
+            raise ConfigError(f"device must be a string like 'cpu' or 'cuda', got {kw['device']!r}")
+        return cls(**kw, source=source)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as plain data (for saving or logging)."""
+        out: dict[str, Any] = {}
+        for k in self.keys():
+            v = getattr(self, k)
+            if isinstance(v, ComponentConfig):
+                v = v.to_dict("method" if k == "refine" else "name")
+            elif isinstance(v, tuple):
+                v = list(v)
+            out[k] = v
+        return out
+
+
+def available_presets() -> list[str]:
+    """Names of the shipped presets."""
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+
+
+def _read_file(path: Path) -> Any:
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ConfigError(f"cannot read config file {path}: {e}") from e
+    try:
+        if path.suffix == ".toml":
+            return tomllib.loads(text)
+        return yaml.safe_load(text) or {}
+    except (yaml.YAMLError, tomllib.TOMLDecodeError) as e:
+        raise ConfigError(f"config file {path} is not valid {path.suffix[1:].upper()}: {e}") from e
+
+
+def load_config(cfg: str | Path | Mapping[str, Any] | EstimatorConfig | None = None,
+                **overrides: Any) -> EstimatorConfig:
+    """Resolve ``cfg`` (None = the ``default`` preset) and apply top-level ``overrides``."""
+    if isinstance(cfg, EstimatorConfig):
+        data, source, base = cfg.to_dict(), cfg.source, None
+    elif cfg is None or (isinstance(cfg, str) and not Path(cfg).suffix and "/" not in cfg):
+        name = cfg or "default"
+        path = PRESET_DIR / f"{name}.yaml"
+        if not path.is_file():
+            raise UnknownNameError("preset", name, available_presets())
+        data, source, base = _read_file(path), f"preset {name!r}", PRESET_DIR
+    elif isinstance(cfg, (str, Path)):
+        path = Path(cfg).expanduser()
+        if not path.is_file():
+            raise ConfigError(f"config file not found: {path}. Presets: {available_presets()}")
+        if path.suffix not in (".yaml", ".yml", ".toml"):
+            raise ConfigError(f"config file {path} must be .yaml, .yml or .toml")
+        data, source, base = _read_file(path), str(path), path.parent
+    elif isinstance(cfg, Mapping):
+        data, source, base = dict(cfg), "dict", None
+    else:
+        raise ConfigError(f"cfg must be a path, a dict, a preset name or None, got {type(cfg).__name__}")
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config {source} must hold a mapping at top level")
+    merged = {**data, **overrides}
+    return EstimatorConfig.from_dict(merged, source=source, base_dir=base)

@@ -1,0 +1,245 @@
+"""The stable entry point: ``PoseEstimator.from_config(...).predict(frame, detections)``."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from priorpose.backends.base import Backend, Classifier, ObservationBatch, Refiner, Segmenter
+from priorpose.core.detection import Detection
+from priorpose.core.frame import RGBDFrame
+from priorpose.core.pose import ObjectPose, PoseStatus
+from priorpose.core.prior import CategoryPrior, load_default_priors
+from priorpose.errors import ConfigError, InvalidInputError, UnknownCategoryError
+from priorpose.estimator.config import EstimatorConfig, load_config
+from priorpose.observation import ObjectObservation, extract_observation
+from priorpose.plugin.manager import Components, get_components
+from priorpose.plugin.registry import BuildContext
+
+__all__ = ["PoseEstimator"]
+
+
+def _load_priors(spec: str, categories: Sequence[str] | None) -> dict[str, CategoryPrior]:
+    priors = load_default_priors() if spec == "default" else CategoryPrior.load_all(Path(spec))
+    if categories is not None:
+        missing = [c for c in categories if c not in priors]
+        if missing:
+            raise UnknownCategoryError("category", missing[0], priors)
+        priors = {c: priors[c] for c in categories}
+    return priors
+
+
+class PoseEstimator:
+    """Category-level pose estimation for the objects of RGB-D frames.
+
+    Build it with :meth:`from_config`; call :meth:`predict` per frame. Stages: an optional
+    segmenter (when no detections are given), an optional classifier (for detections without
+    a category), the backend (all objects of a frame in one batch), an optional refiner.
+    """
+
+    def __init__(
+        self,
+        config: EstimatorConfig,
+        backend: Backend,
+        priors: Mapping[str, CategoryPrior],
+        segmenter: Segmenter | None = None,
+        classifier: Classifier | None = None,
+        refiner: Refiner | None = None,
+    ):
+        self.config = config
+        self.backend = backend
+        self.priors = dict(priors)
+        self.segmenter = segmenter
+        self.classifier = classifier
+        self.refiner = refiner
+        # A learned backend imposes its own input sizes.
+        self.n_points = int(getattr(backend, "n_points", None) or config.n_points)
+        self.crop_size = int(getattr(backend, "crop_size", None) or config.crop_size)
+
+    @classmethod
+    def from_config(
+        cls,
+        cfg: str | Path | Mapping[str, Any] | EstimatorConfig | None = None,
+        components: Components | None = None,
+        **overrides: Any,
+    ) -> PoseEstimator:
+        """Build an estimator.
+
+        Args:
+            cfg: a YAML/TOML path, a dict, a preset name (see
+                :func:`~priorpose.estimator.config.available_presets`), or None for ``default``.
+            components: registries to build from (default: the process-wide plugin registries).
+            **overrides: top-level config keys that replace the config's values, e.g.
+                ``device="cuda"`` or ``checkpoint="run/last.safetensors"``.
+
+        Raises:
+            ConfigError: malformed config or unknown keys (the message lists the valid ones).
+            UnknownBackendError: the backend/segmenter/classifier/refiner is not registered.
+        """
+        config = load_config(cfg, **overrides)
+        comps = components or get_components()
+        priors = _load_priors(config.priors, config.categories)
+        ctx = BuildContext(
+            priors=priors,
+            checkpoint=Path(config.checkpoint) if config.checkpoint else None,
+            device=config.device,
+            seed=config.seed,
+            n_points=config.n_points,
+            crop_size=config.crop_size,
+        )
+        backend = comps.backends.build(config.backend.name, config.backend.params, ctx)
+        stage_ctx = BuildContext(priors=priors, device=config.device, seed=config.seed,
+                                 n_points=config.n_points, crop_size=config.crop_size)
+
+        def build(reg, comp):
+            return None if comp is None else reg.build(comp.name, comp.params, stage_ctx)
+
+        return cls(
+            config,
+            backend,
+            priors,
+            segmenter=build(comps.segmenters, config.segmenter),
+            classifier=build(comps.classifiers, config.classifier),
+            refiner=build(comps.refiners, config.refine),
+        )
+
+    @property
+    def categories(self) -> list[str]:
+        """The categories this estimator has priors for."""
+        return sorted(self.priors)
+
+    def _observe(self, frame: RGBDFrame, det: Detection, index: int) -> ObjectObservation | None:
+        rng = np.random.default_rng([self.config.seed, index])
+        return extract_observation(frame.color, frame.depth, frame.intrinsics, det.mask,
+                                   n_points=self.n_points, crop_size=self.crop_size, rng=rng,
+                                   min_points=self.config.min_points)
+
+    def predict(self, frame: RGBDFrame, detections: Sequence[Detection] | None = None
+                ) -> list[ObjectPose]:
+        """Estimate one :class:`ObjectPose` per detection, in order.
+
+        Args:
+            frame: the RGB-D frame.
+            detections: object masks with categories. None runs the configured segmenter
+                (and the classifier for detections without a category).
+
+        Returns:
+            One pose per detection. Objects that cannot be estimated (too few depth points,
+            unknown category, backend failure) get a non-ok status with a message; they never
+            affect the other objects.
+        """
+        if not isinstance(frame, RGBDFrame):
+            raise InvalidInputError(f"frame must be an RGBDFrame, got {type(frame).__name__}")
+        if detections is None:
+            if self.segmenter is None:
+                raise InvalidInputError(
+                    "predict() got no detections and the config has no segmenter; pass "
+                    "detections or set `segmenter: tabletop`"
+                )
+            detections = self.segmenter.segment(frame)
+        detections = list(detections)
+        for i, det in enumerate(detections):
+            if not isinstance(det, Detection):
+                raise InvalidInputError(f"detections[{i}] must be a Detection, got {type(det).__name__}")
+            if det.mask.shape != frame.depth.shape:
+                raise InvalidInputError(
+                    f"detections[{i}].mask is {det.mask.shape} but the frame is {frame.depth.shape}"
+                )
+
+        results: list[ObjectPose | None] = [None] * len(detections)
+        observations: dict[int, ObjectObservation] = {}
+        for i, det in enumerate(detections):
+            if not det.mask.any():
+                results[i] = ObjectPose.failure(det.category, PoseStatus.EMPTY_MASK,
+                                                "the mask is empty", det.score)
+                continue
+            obs = self._observe(frame, det, i)
+            if obs is None:
+                n = int((det.mask & frame.valid_depth).sum())
+                results[i] = ObjectPose.failure(
+                    det.category, PoseStatus.TOO_FEW_POINTS,
+                    f"{n} valid depth pixels in the mask, need {self.config.min_points}", det.score)
+                continue
+            observations[i] = obs
+
+        detections = self._classify(frame, detections, observations)
+
+        todo: list[int] = []
+        for i in sorted(observations):
+            cat = detections[i].category
+            if cat not in self.priors:
+                results[i] = ObjectPose.failure(
+                    cat, PoseStatus.UNKNOWN_CATEGORY,
+                    f"category {cat!r} has no prior. Available: {self.categories}",
+                    detections[i].score)
+            else:
+                todo.append(i)
+        if todo:
+            batch = ObservationBatch(
+                frame,
+                [detections[i] for i in todo],
+                [observations[i] for i in todo],
+                [detections[i].category for i in todo],  # type: ignore[misc]
+                [self.priors[detections[i].category] for i in todo],  # type: ignore[index]
+            )
+            for i, pose in zip(todo, self._estimate(batch)):
+                results[i] = pose
+        assert all(r is not None for r in results)
+        return results  # type: ignore[return-value]
+
+    def _classify(self, frame: RGBDFrame, detections: list[Detection],
+                  observations: dict[int, ObjectObservation]) -> list[Detection]:
+        unlabeled = [i for i in sorted(observations) if detections[i].category is None]
+        if not unlabeled:
+            return detections
+        if self.classifier is None:
+            raise ConfigError(
+                f"{len(unlabeled)} detection(s) have no category and the config has no "
+                "classifier; pass Detection(mask, category=...) or set `classifier: learned` "
+                "(the trained category classifier)"
+            )
+        placeholder = self.categories[0]
+        batch = ObservationBatch(frame, [detections[i] for i in unlabeled],
+                                 [observations[i] for i in unlabeled],
+                                 [placeholder] * len(unlabeled),
+                                 [self.priors[placeholder]] * len(unlabeled))
+        labels = self.classifier.classify(batch)
+        out = list(detections)
+        for i, (cat, score) in zip(unlabeled, labels):
+            out[i] = detections[i].with_category(cat, detections[i].score * float(score))
+        return out
+
+    def _run_backend(self, batch: ObservationBatch) -> list[ObjectPose]:
+        poses = self.backend.estimate(batch)
+        if len(poses) != len(batch):
+            raise RuntimeError(f"backend returned {len(poses)} poses for {len(batch)} objects")
+        return poses
+
+    def _estimate(self, batch: ObservationBatch) -> list[ObjectPose]:
+        t0 = time.perf_counter()
+        try:
+            poses = self._run_backend(batch)
+        except Exception:
+            # Isolate the object that breaks the backend: estimate one by one.
+            poses = []
+            for j in range(len(batch)):
+                try:
+                    poses.extend(self._run_backend(batch.subset([j])))
+                except Exception as e:
+                    poses.append(ObjectPose.failure(
+                        batch.categories[j], PoseStatus.BACKEND_FAILED,
+                        f"backend {self.backend.name!r} failed: {type(e).__name__}: {e}",
+                        batch.detections[j].score))
+        ms = (time.perf_counter() - t0) * 1e3 / max(len(batch), 1)
+        poses = [p.replace(extras={**p.extras, "backend_ms": ms}) if p.ok else p for p in poses]
+        if self.refiner is not None:
+            ok = [j for j, p in enumerate(poses) if p.ok]
+            if ok:
+                refined = self.refiner.refine(batch.subset(ok), [poses[j] for j in ok])
+                for j, p in zip(ok, refined):
+                    poses[j] = p
+        return poses

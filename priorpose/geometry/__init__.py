@@ -1,0 +1,20 @@
+"""Geometry helpers shared by backends, data, evaluation and grasping (numpy, float64)."""
+
+from priorpose.geometry.rotations import (
+    geodesic_angle_deg,
+    random_rotation,
+    rotation_about_axis,
+    y_axis_angle_deg,
+)
+from priorpose.geometry.sampling import farthest_point_sampling
+from priorpose.geometry.similarity import SimilarityTransform, umeyama
+
+__all__ = [
+    "farthest_point_sampling",
+    "geodesic_angle_deg",
+    "random_rotation",
+    "rotation_about_axis",
+    "y_axis_angle_deg",
+    "SimilarityTransform",
+    "umeyama",
+]

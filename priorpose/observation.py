@@ -1,0 +1,111 @@
+"""From a frame and a mask to what a network eats: sampled points and an image crop.
+
+The same function serves inference (the estimator) and training (the dataset), so the two see
+identical inputs. Crop rule (as the NOCS peers): a square window centred on the mask's box,
+side ``(max(h, w) // 40 + 1) * 40`` pixels capped at 440 (and at the image size), shifted to
+stay inside the image, resized to ``crop_size``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from PIL import Image
+
+from priorpose.checks import check_shape
+from priorpose.core.camera import CameraIntrinsics
+
+__all__ = ["ObjectObservation", "square_crop_window", "extract_observation"]
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectObservation:
+    """One object's network input.
+
+    Attributes:
+        points: ``(N, 3)`` float32 observed points, camera frame, metres.
+        pixels: ``(N, 2)`` int64 (u, v) image pixel of each point.
+        crop: ``(S, S, 3)`` uint8 RGB crop.
+        crop_index: ``(N,)`` int64 flattened index ``row * S + col`` of each point in the crop.
+        window: ``(4,)`` int64 ``(x1, y1, x2, y2)`` of the square window (x2, y2 exclusive).
+        n_valid: number of distinct masked pixels with valid depth (before resampling).
+    """
+
+    points: np.ndarray
+    pixels: np.ndarray
+    crop: np.ndarray
+    crop_index: np.ndarray
+    window: np.ndarray
+    n_valid: int
+
+
+def square_crop_window(mask: np.ndarray, max_side: int = 440) -> np.ndarray:
+    """``(4,)`` ``(x1, y1, x2, y2)`` square window around a non-empty ``(H, W)`` mask."""
+    H, W = mask.shape
+    ys, xs = np.nonzero(mask)
+    y1, y2, x1, x2 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    side = min((max(y2 - y1, x2 - x1) // 40 + 1) * 40, max_side, H, W)
+    cy, cx = (y1 + y2) // 2, (x1 + x2) // 2
+    top = int(np.clip(cy - side // 2, 0, H - side))
+    left = int(np.clip(cx - side // 2, 0, W - side))
+    return np.array([left, top, left + side, top + side], dtype=np.int64)
+
+
+def extract_observation(
+    color: np.ndarray,
+    depth: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    mask: np.ndarray,
+    n_points: int = 1024,
+    crop_size: int = 224,
+    rng: np.random.Generator | None = None,
+    min_points: int = 32,
+) -> ObjectObservation | None:
+    """Sample ``n_points`` masked depth pixels and crop the colour image.
+
+    Args:
+        color: ``(H, W, 3)`` uint8 RGB.
+        depth: ``(H, W)`` float metres (0 or NaN missing).
+        intrinsics: the camera.
+        mask: ``(H, W)`` bool.
+        n_points: points to return; sampled without replacement when enough pixels are valid,
+            else all valid pixels plus random repeats.
+        crop_size: side S of the resized crop.
+        rng: random generator (a fixed default seed when None, for deterministic inference).
+        min_points: fewer valid pixels than this returns None.
+
+    Returns:
+        The observation, or None when fewer than ``min_points`` pixels have valid depth.
+    """
+    dims: dict[str, int] = {}
+    check_shape(color, "H W 3", name="color", dims=dims)
+    check_shape(depth, "H W", name="depth", dims=dims)
+    check_shape(mask, "H W", name="mask", dims=dims)
+    rng = rng if rng is not None else np.random.default_rng(0)
+    valid = mask & np.isfinite(depth) & (depth > 0)
+    vs, us = np.nonzero(valid)
+    n_valid = int(vs.size)
+    if n_valid < max(min_points, 1):
+        return None
+    if n_valid >= n_points:
+        pick = rng.choice(n_valid, n_points, replace=False)
+    else:
+        pick = np.concatenate([np.arange(n_valid), rng.choice(n_valid, n_points - n_valid)])
+    u, v = us[pick], vs[pick]
+    points = intrinsics.backproject(u, v, depth[v, u]).astype(np.float32)
+    window = square_crop_window(mask)
+    x1, y1, x2, _ = (int(a) for a in window)
+    side = x2 - x1
+    patch = color[y1 : y1 + side, x1 : x1 + side]
+    crop = np.asarray(Image.fromarray(patch).resize((crop_size, crop_size), Image.BILINEAR))
+    col = np.clip(((u - x1) + 0.5) * crop_size / side, 0, crop_size - 1).astype(np.int64)
+    row = np.clip(((v - y1) + 0.5) * crop_size / side, 0, crop_size - 1).astype(np.int64)
+    return ObjectObservation(
+        points=points,
+        pixels=np.stack([u, v], -1).astype(np.int64),
+        crop=crop,
+        crop_index=row * crop_size + col,
+        window=window,
+        n_valid=n_valid,
+    )

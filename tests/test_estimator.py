@@ -1,0 +1,166 @@
+"""The PoseEstimator API: config handling, batching, per-object failures, stages."""
+
+import types
+
+import numpy as np
+import pytest
+
+from priorpose import (
+    CategoryPrior,
+    ConfigError,
+    Detection,
+    InvalidInputError,
+    ObjectPose,
+    PoseEstimator,
+    PoseStatus,
+    RGBDFrame,
+    UnknownBackendError,
+)
+from priorpose.backends.base import Backend
+from priorpose.errors import UnknownNameError
+from priorpose.estimator import available_presets, load_config
+from priorpose.plugin import build_components, hookimpl
+
+
+class CentroidBackend(Backend):
+    """A real (crude) backend: identity rotation, centroid translation, extent as size."""
+
+    name = "centroid"
+
+    def __init__(self, fail_on: str | None = None):
+        self.fail_on = fail_on
+        self.batch_sizes: list[int] = []
+
+    def estimate(self, batch):
+        self.batch_sizes.append(len(batch))
+        if self.fail_on in batch.categories:
+            raise RuntimeError(f"cannot handle {self.fail_on}")
+        out = []
+        for pts, cat in zip(batch.points, batch.categories):
+            ext = pts.max(0) - pts.min(0)
+            out.append(ObjectPose(cat, np.eye(3), pts.mean(0), ext))
+        return out
+
+
+def _components():
+    plug = types.SimpleNamespace()
+
+    @hookimpl
+    def priorpose_register_backends(registry):
+        registry.register("centroid", lambda context, fail_on=None: CentroidBackend(fail_on))
+
+    plug.priorpose_register_backends = priorpose_register_backends
+    return build_components(disabled=set(), load_entrypoints=False, extra_plugins={"t": plug})
+
+
+@pytest.fixture
+def prior_dir(tmp_path):
+    rng = np.random.default_rng(0)
+    for cat in ("mug", "can"):
+        CategoryPrior(cat, rng.uniform(-0.3, 0.3, (64, 3))).save(tmp_path / f"{cat}.npz")
+    return tmp_path
+
+
+@pytest.fixture
+def scene(small_camera, make_box_scene):
+    color, depth, masks = make_box_scene(small_camera, [(20, 20, 20, 0.6), (90, 50, 25, 0.7)])
+    return RGBDFrame(color, depth, small_camera), masks
+
+
+def _est(prior_dir, **kw):
+    cfg = {"backend": "centroid", "priors": str(prior_dir), "n_points": 64, "crop_size": 32, **kw}
+    return PoseEstimator.from_config(cfg, components=_components())
+
+
+def test_predict_one_batch_in_order(prior_dir, scene):
+    frame, masks = scene
+    est = _est(prior_dir)
+    poses = est.predict(frame, [Detection(masks[1], "can"), Detection(masks[0], "mug")])
+    assert [p.category for p in poses] == ["can", "mug"]
+    assert all(p.ok for p in poses)
+    assert est.backend.batch_sizes == [2]
+    assert poses[0].translation[2] == pytest.approx(0.7, abs=1e-5)
+    assert poses[1].translation[2] == pytest.approx(0.6, abs=1e-5)
+    # deterministic for a seed
+    again = est.predict(frame, [Detection(masks[1], "can"), Detection(masks[0], "mug")])
+    np.testing.assert_array_equal(again[0].translation, poses[0].translation)
+
+
+def test_bad_objects_do_not_affect_others(prior_dir, scene):
+    frame, masks = scene
+    est = _est(prior_dir, min_points=10)
+    tiny = np.zeros_like(masks[0])
+    tiny[100, 100:103] = True
+    empty = np.zeros_like(masks[0])
+    poses = est.predict(frame, [Detection(masks[0], "mug"), Detection(tiny, "mug"),
+                                Detection(empty, "can"), Detection(masks[1], "teapot")])
+    assert poses[0].ok
+    assert poses[1].status is PoseStatus.TOO_FEW_POINTS and "3 valid depth" in poses[1].message
+    assert poses[2].status is PoseStatus.EMPTY_MASK
+    assert poses[3].status is PoseStatus.UNKNOWN_CATEGORY and "['can', 'mug']" in poses[3].message
+
+
+def test_backend_failure_is_isolated(prior_dir, scene):
+    frame, masks = scene
+    est = _est(prior_dir, backend={"name": "centroid", "fail_on": "can"})
+    poses = est.predict(frame, [Detection(masks[0], "mug"), Detection(masks[1], "can")])
+    assert poses[0].ok
+    assert poses[1].status is PoseStatus.BACKEND_FAILED and "cannot handle can" in poses[1].message
+
+
+def test_config_errors(prior_dir, tmp_path):
+    with pytest.raises(ConfigError, match=r"unknown config key\(s\) \['bakend'\].*Valid"):
+        _est(prior_dir, bakend="x")
+    with pytest.raises(UnknownBackendError, match="Available"):
+        _est(prior_dir, backend="nope")
+    with pytest.raises(ConfigError, match="fail_onn"):
+        _est(prior_dir, backend={"name": "centroid", "fail_onn": 1})
+    with pytest.raises(ConfigError, match="n_points"):
+        _est(prior_dir, n_points=0)
+    with pytest.raises(UnknownNameError, match="preset 'nosuch'"):
+        load_config("nosuch")
+    assert "default" in available_presets()
+    bad = tmp_path / "c.yaml"
+    bad.write_text("backend: [unclosed")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)
+    good = tmp_path / "c.toml"
+    good.write_text('backend = "centroid"\npriors = "priors"\n')
+    cfg = load_config(good, device="cuda")
+    assert cfg.backend.name == "centroid" and cfg.device == "cuda"
+    assert cfg.priors == str(tmp_path / "priors")  # relative to the config file
+
+
+def test_input_errors(prior_dir, scene, small_camera):
+    frame, masks = scene
+    est = _est(prior_dir, segmenter=None)
+    with pytest.raises(InvalidInputError, match="RGBDFrame"):
+        est.predict(frame.color)  # type: ignore[arg-type]
+    with pytest.raises(InvalidInputError, match="no segmenter"):
+        est.predict(frame)
+    with pytest.raises(InvalidInputError, match="mask is"):
+        est.predict(frame, [Detection(np.zeros((5, 5), bool), "mug")])
+    with pytest.raises(ConfigError, match="classifier"):
+        est.predict(frame, [Detection(masks[0])])
+
+
+def test_predict_without_detections_uses_segmenter(prior_dir, small_camera):
+    """A tilted table with two boxes on it: the tabletop segmenter finds both."""
+    K = small_camera
+    v, u = np.mgrid[0 : K.height, 0 : K.width]
+    # table plane seen at an angle: depth grows towards the top of the image
+    depth = (0.9 - 0.002 * (v - K.cy)).astype(np.float32)
+    masks = []
+    for u0, v0 in ((30, 60), (100, 55)):
+        m = (u >= u0) & (u < u0 + 18) & (v >= v0) & (v < v0 + 18)
+        depth[m] -= 0.06
+        masks.append(m)
+    frame = RGBDFrame(np.full((K.height, K.width, 3), 120, np.uint8), depth, K)
+    est = _est(prior_dir, segmenter={"name": "tabletop", "min_cluster_pixels": 50})
+    dets = est.segmenter.segment(frame)
+    assert len(dets) == 2
+    for m in masks:
+        ious = [(d.mask & m).sum() / (d.mask | m).sum() for d in dets]
+        assert max(ious) > 0.8
+    with pytest.raises(ConfigError, match="classifier"):
+        est.predict(frame)  # class-agnostic detections and no classifier: clear error
