@@ -1,5 +1,6 @@
 """Geometry helpers shared by backends, data, evaluation and grasping (numpy, float64)."""
 
+from priorpose.geometry.pose_error import PoseError, pose_error
 from priorpose.geometry.rotations import (
     geodesic_angle_deg,
     random_rotation,
@@ -10,6 +11,8 @@ from priorpose.geometry.sampling import farthest_point_sampling
 from priorpose.geometry.similarity import SimilarityTransform, umeyama
 
 __all__ = [
+    "PoseError",
+    "pose_error",
     "farthest_point_sampling",
     "geodesic_angle_deg",
     "random_rotation",

@@ -1,0 +1,74 @@
+import numpy as np
+import pytest
+
+from priorpose.core import CameraIntrinsics
+from priorpose.errors import ShapeError
+from priorpose.geometry import (
+    farthest_point_sampling,
+    geodesic_angle_deg,
+    random_rotation,
+    rotation_about_axis,
+    umeyama,
+    y_axis_angle_deg,
+)
+from priorpose.observation import extract_observation, square_crop_window
+
+
+def test_umeyama_recovers_similarity():
+    rng = np.random.default_rng(0)
+    R, t, s = random_rotation(rng), rng.normal(size=3), 0.37
+    src = rng.normal(size=(50, 3))
+    dst = s * src @ R.T + t
+    fit = umeyama(src, dst)
+    np.testing.assert_allclose(fit.R, R, atol=1e-9)
+    np.testing.assert_allclose(fit.t, t, atol=1e-9)
+    assert fit.s == pytest.approx(s)
+    np.testing.assert_allclose(fit.apply(src), dst, atol=1e-9)
+    # a reflection in the data still gives a proper rotation
+    fit2 = umeyama(src, src * [1, 1, -1])
+    assert np.linalg.det(fit2.R) == pytest.approx(1.0)
+    with pytest.raises(ShapeError):
+        umeyama(src, dst[:10])
+
+
+def test_rotation_errors():
+    Ry = rotation_about_axis("y", np.radians(30))
+    Rx = rotation_about_axis("x", np.radians(30))
+    assert geodesic_angle_deg(np.eye(3), Ry) == pytest.approx(30)
+    assert y_axis_angle_deg(np.eye(3), Ry) == pytest.approx(0, abs=1e-6)
+    assert y_axis_angle_deg(np.eye(3), Rx) == pytest.approx(30)
+
+
+def test_fps_spreads_points():
+    pts = np.concatenate([np.zeros((100, 3)), np.eye(3)])
+    idx = farthest_point_sampling(pts, 4, seed=None)
+    assert set(idx[1:]) == {100, 101, 102}
+    with pytest.raises(ValueError):
+        farthest_point_sampling(pts, 0)
+
+
+def test_observation_points_and_crop_indices():
+    K = CameraIntrinsics(100, 100, 49.5, 39.5, 100, 80)
+    depth = np.zeros((80, 100), np.float32)
+    mask = np.zeros((80, 100), bool)
+    mask[30:50, 40:70] = True
+    depth[mask] = 0.5
+    color = np.zeros((80, 100, 3), np.uint8)
+    color[..., 0] = np.arange(100)[None, :]  # red encodes the column
+    obs = extract_observation(color, depth, K, mask, n_points=200, crop_size=40)
+    assert obs is not None and obs.n_valid == 600
+    assert len(np.unique(obs.pixels, axis=0)) == 200  # without replacement when enough
+    np.testing.assert_allclose(obs.points[:, 2], 0.5)
+    u, v = obs.pixels.T
+    np.testing.assert_allclose(obs.points[:, 0], (u - K.cx) * 0.5 / K.fx, atol=1e-6)
+    # the crop pixel of each point shows (about) the same image column
+    crop_cols = obs.crop.reshape(-1, 3)[obs.crop_index, 0].astype(int)
+    assert np.abs(crop_cols - u).max() <= 2
+    x1, y1, x2, y2 = square_crop_window(mask)
+    assert x2 - x1 == y2 - y1 == 40 and x1 <= 40 and x2 >= 70
+    few = np.zeros_like(mask)
+    few[0, :5] = True
+    depth[few] = 1.0
+    assert extract_observation(color, depth, K, few, min_points=10) is None
+    o2 = extract_observation(color, depth, K, few, n_points=16, min_points=5)
+    assert o2 is not None and o2.points.shape == (16, 3) and o2.n_valid == 5
