@@ -199,6 +199,6 @@ def load_default_priors() -> dict[str, CategoryPrior]:
     if not DEFAULT_PRIOR_DIR.is_dir() or not any(DEFAULT_PRIOR_DIR.glob("*.npz")):
         raise InvalidInputError(
             f"no default priors found in {DEFAULT_PRIOR_DIR}; build them with "
-            "`priorpose prior build` or pass priors explicitly"
+            "`priorpose prior build-defaults` or pass priors explicitly"
         )
     return CategoryPrior.load_all(DEFAULT_PRIOR_DIR)

@@ -1,0 +1,100 @@
+"""The supporting plane (table) under an object, from the frame's depth around its mask.
+
+Convention: OpenCV camera frame, metres. The plane is ``normal . p + offset = 0`` with the unit
+normal pointing to the camera's side (``offset > 0``: the camera origin has positive height),
+so for an object standing on it the normal is the object's canonical +y ("up").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+from priorpose.core import RGBDFrame
+from scipy.ndimage import binary_dilation
+
+__all__ = ["SupportPlane", "estimate_support_plane"]
+
+
+@dataclass(frozen=True)
+class SupportPlane:
+    """A plane ``normal . p + offset = 0`` (camera frame, m) with its RANSAC inlier ratio."""
+
+    normal: np.ndarray
+    offset: float
+    inlier_ratio: float
+
+    def height(self, points_cam: np.ndarray) -> np.ndarray:
+        """``(N,)`` signed distances (m) of ``(N, 3)`` points above the plane."""
+        return np.asarray(points_cam) @ self.normal + self.offset
+
+
+def estimate_support_plane(
+    frame: RGBDFrame,
+    mask: np.ndarray,
+    object_points: np.ndarray,
+    *,
+    margin: float = 0.6,
+    max_points: int = 4000,
+    min_inlier_ratio: float = 0.3,
+    seed: int = 0,
+) -> SupportPlane | None:
+    """Fit the plane the object stands on, or None when the surroundings show no such plane.
+
+    Depth pixels in the mask's box, grown by ``margin`` times its size on each side, minus a
+    dilated mask, within twice the object's extent of it, are fitted by Open3D's RANSAC
+    ``segment_plane``. The plane is kept only when it holds ``min_inlier_ratio`` of those
+    points, the object lies on its camera side and the object's lowest points touch it.
+
+    Args:
+        frame: the RGB-D frame.
+        mask: ``(H, W)`` bool object mask.
+        object_points: ``(N, 3)`` the object's observed points (camera frame, m, finite).
+        margin: how far around the mask's box to look, as a fraction of the box size.
+        max_points: subsample the surroundings to at most this many points.
+        min_inlier_ratio: the smallest accepted fraction of plane inliers.
+        seed: seed of the subsampling (Open3D's RANSAC uses ``o3d.utility.random.seed``).
+    """
+    ys, xs = np.nonzero(mask)
+    if ys.size == 0 or len(object_points) < 3:
+        return None
+    H, W = mask.shape
+    h, w = ys.max() - ys.min() + 1, xs.max() - xs.min() + 1
+    y0, y1 = max(0, int(ys.min() - margin * h)), min(H, int(ys.max() + 1 + margin * h))
+    x0, x1 = max(0, int(xs.min() - margin * w)), min(W, int(xs.max() + 1 + margin * w))
+    window = np.zeros_like(mask, dtype=bool)
+    window[y0:y1, x0:x1] = True
+    ring = window & ~binary_dilation(mask, iterations=3) & frame.valid_depth
+    vs, us = np.nonzero(ring)
+    if vs.size < 50:
+        return None
+    rng = np.random.default_rng(seed)
+    if vs.size > max_points:
+        pick = rng.choice(vs.size, max_points, replace=False)
+        vs, us = vs[pick], us[pick]
+    around = frame.intrinsics.backproject(us, vs, frame.depth[vs, us])
+    centre = np.median(object_points, axis=0)
+    extent = float(np.linalg.norm(np.ptp(object_points, axis=0)))
+    around = around[np.linalg.norm(around - centre, axis=1) < 2.0 * extent + 0.02]
+    if len(around) < 50:
+        return None
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(around))
+    threshold = max(0.003, 0.005 * float(centre[2]))  # depth noise grows with distance
+    model, inliers = cloud.segment_plane(threshold, 3, 300)
+    ratio = len(inliers) / len(around)
+    normal, offset = np.asarray(model[:3], dtype=np.float64), float(model[3])
+    norm = float(np.linalg.norm(normal))
+    if ratio < min_inlier_ratio or not norm > 0:
+        return None
+    normal, offset = normal / norm, offset / norm
+    if offset < 0:  # orient towards the camera (the origin)
+        normal, offset = -normal, -offset
+    plane = SupportPlane(normal, offset, ratio)
+    heights = plane.height(object_points)
+    top = float(np.percentile(heights, 98))
+    if np.median(heights) <= 0 or top <= 0:
+        return None  # the object is not on the camera side: a wall behind it, not a support
+    if float(np.percentile(heights, 2)) > max(0.25 * top, 2 * threshold):
+        return None  # the object floats above this plane: not what it stands on
+    return plane

@@ -1,0 +1,172 @@
+"""The neural pose backends: ``priorpose`` (joint), ``priorpose-serial``, ``priorpose-noprior``.
+
+Each wraps a :class:`~priorpose.models.PriorPoseNet` of the matching variant, loaded from a
+checkpoint (``priorpose.train.checkpoint.load_checkpoint``), and returns, besides the regressed
+pose, the per-point NOCS, the reconstructed canonical points, the reliability and a second
+pose from a reliability-weighted Umeyama fit of the NOCS correspondences.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from priorpose.backends.base import Backend, ObservationBatch
+from priorpose.core.pose import ObjectPose, PoseStatus
+from priorpose.errors import CheckpointError, ConfigError
+from priorpose.models.image_encoders import IMAGE_ENCODERS, ImageEncoder
+from priorpose.models.priorpose_net import ModelConfig, PriorPoseNet, get_preset
+from priorpose.models.umeyama import umeyama_batched
+
+__all__ = ["NeuralBackend", "BACKEND_VARIANTS", "build_network", "register_neural_backends"]
+
+#: registered backend name -> model variant
+BACKEND_VARIANTS = {"priorpose": "joint", "priorpose-serial": "serial",
+                    "priorpose-noprior": "noprior"}
+
+
+class NeuralBackend(Backend):
+    """Pose estimation with a trained :class:`PriorPoseNet`.
+
+    Args:
+        net: the network (its ``cfg.categories`` maps category names to ids).
+        device: torch device string.
+        name: the registered name, for messages.
+        batch_size: objects per forward pass.
+    """
+
+    def __init__(self, net: PriorPoseNet, device: str = "cpu", name: str = "priorpose",
+                 batch_size: int = 16):
+        self.net = net.to(device).eval()
+        self.device = torch.device(device)
+        self.name = name
+        self.batch_size = max(1, int(batch_size))
+
+    @torch.no_grad()
+    def estimate(self, batch: ObservationBatch) -> list[ObjectPose]:
+        """One pose per item; items of a category the model does not know get a failure."""
+        cfg = self.net.cfg
+        results: list[ObjectPose | None] = [None] * len(batch)
+        known = []
+        for i, cat in enumerate(batch.categories):
+            if cat in cfg.categories:
+                known.append(i)
+            else:
+                results[i] = ObjectPose.failure(
+                    cat, PoseStatus.UNKNOWN_CATEGORY,
+                    f"backend {self.name!r} was trained on {list(cfg.categories)}, not {cat!r}")
+        for start in range(0, len(known), self.batch_size):
+            chunk = known[start:start + self.batch_size]
+            for i, pose in zip(chunk, self._run(batch.subset(chunk))):
+                results[i] = pose
+        return [r for r in results if r is not None]
+
+    def _run(self, batch: ObservationBatch) -> list[ObjectPose]:
+        cfg, dev = self.net.cfg, self.device
+        points = torch.as_tensor(batch.points, dtype=torch.float32, device=dev)
+        crops = torch.as_tensor(batch.crops, device=dev).permute(0, 3, 1, 2).float() / 255.0
+        inputs = {
+            "points": points,
+            "crop": crops,
+            "crop_index": torch.as_tensor(batch.crop_index, dtype=torch.long, device=dev),
+            "category_id": torch.tensor([cfg.categories.index(c) for c in batch.categories],
+                                        dtype=torch.long, device=dev),
+        }
+        if cfg.variant != "noprior":
+            inputs["prior"] = torch.as_tensor(
+                np.stack([p.resampled(cfg.n_prior) for p in batch.priors]), dtype=torch.float32,
+                device=dev)
+        out = self.net(inputs)
+        fit = umeyama_batched(out["nocs"], points, out["reliability"])
+        canon = out["model"] if out["model"] is not None else out["nocs"]
+        extent = canon.amax(1) - canon.amin(1)
+        size_u = fit.s.unsqueeze(-1) * extent / extent.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        poses = []
+        for b in range(len(batch)):
+            extras: dict[str, Any] = {
+                "nocs": out["nocs"][b].cpu().numpy(),
+                "reliability": out["reliability"][b].cpu().numpy(),
+                "umeyama_pose": {"rotation": fit.R[b].cpu().tolist(),
+                                 "translation": fit.t[b].cpu().tolist(),
+                                 "size": size_u[b].cpu().tolist()},
+            }
+            if out["model"] is not None:
+                extras["model_points"] = out["model"][b].cpu().numpy()
+            R = out["rotation"][b].double().cpu().numpy()
+            poses.append(ObjectPose(
+                category=batch.categories[b], rotation=R,
+                translation=out["translation"][b].cpu().numpy(),
+                size=out["size"][b].cpu().numpy(),
+                score=float(batch.detections[b].score) if batch.detections else 1.0,
+                extras=extras))
+        return poses
+
+
+def build_network(config: dict[str, Any], context: Any = None) -> PriorPoseNet:
+    """A network from a checkpoint's config: either the run config (its ``model`` section) or a
+    model config dict. Image encoders not built in are built from the plugin registry."""
+    section = config.get("model", config) if isinstance(config.get("model"), dict) else config
+    section = {k: v for k, v in section.items() if not k.startswith("_")}
+    preset = section.pop("preset", None)
+    base = get_preset(preset).to_dict() if preset is not None else {}
+    cfg = ModelConfig.from_dict({**base, **section})
+    encoder: ImageEncoder | None = None
+    if cfg.image_encoder not in IMAGE_ENCODERS:
+        from priorpose.plugin import get_components
+
+        encoder = get_components().image_encoders.build(cfg.image_encoder,
+                                                        cfg.image_encoder_params, context)
+    return PriorPoseNet(cfg, image_encoder=encoder)
+
+
+def _make_factory(name: str, variant: str):
+    def factory(context: Any, *, preset: str = "cpu-small", random_init: bool = False,
+                batch_size: int = 16) -> NeuralBackend:
+        """Build from ``context.checkpoint``; ``random_init=True`` (smoke tests only) builds an
+        untrained ``preset`` network when no checkpoint is given."""
+        ckpt: Path | None = getattr(context, "checkpoint", None)
+        device = getattr(context, "device", "cpu")
+        if ckpt is None:
+            if not random_init:
+                raise CheckpointError(
+                    f"backend {name!r} needs trained weights: pass a checkpoint (train one with "
+                    "`priorpose train`), or random_init=True for an untrained smoke-test model")
+            torch.manual_seed(int(getattr(context, "seed", 0)))
+            net = PriorPoseNet(get_preset(preset).replace(variant=variant))
+            return NeuralBackend(net, device, name, batch_size)
+        from priorpose.train.checkpoint import load_checkpoint, load_state_dict_into
+
+        state, config = load_checkpoint(ckpt)
+        try:
+            net = build_network(config, context)
+        except ConfigError as e:
+            raise CheckpointError(f"checkpoint {ckpt} has an unusable model config: {e}") from e
+        if net.cfg.variant != variant:
+            raise CheckpointError(f"checkpoint {ckpt} holds a {net.cfg.variant!r} model; backend "
+                                  f"{name!r} needs {variant!r} (use backend "
+                                  f"{_name_of(net.cfg.variant)!r})")
+        load_state_dict_into(net, state, source=f"checkpoint {ckpt}")
+        return NeuralBackend(net, device, name, batch_size)
+
+    factory.__name__ = f"{name.replace('-', '_')}_backend"
+    return factory
+
+
+def _name_of(variant: str) -> str:
+    return next(n for n, v in BACKEND_VARIANTS.items() if v == variant)
+
+
+_DESCRIPTIONS = {
+    "priorpose": "PriorPose: joint NOCS + deformation + pose with the seeded transformer",
+    "priorpose-serial": "ablation: deform the prior first, then align on the detached result",
+    "priorpose-noprior": "ablation: observation stream only (no prior tokens, no deformation)",
+}
+
+
+def register_neural_backends(registry: Any) -> None:
+    """Register the three neural backends with ``registry.register(name, factory, description=)``."""
+    for name, variant in BACKEND_VARIANTS.items():
+        registry.register(name, _make_factory(name, variant), description=_DESCRIPTIONS[name])

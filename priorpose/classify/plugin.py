@@ -1,0 +1,42 @@
+"""Built-in plugin: the ``learned`` category classifier."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from priorpose.plugin.registry import BuildContext, Registry
+from priorpose.plugin.spec import hookimpl
+
+#: Where the shipped classifier weights live (with a ``.sha256`` sidecar).
+DEFAULT_CHECKPOINT = (Path(__file__).resolve().parent.parent / "assets" / "models"
+                      / "classifier.safetensors")
+
+
+def build_learned_classifier(context: BuildContext, checkpoint: str | None = None,
+                             device: str | None = None):
+    """``learned``: PointNet + tiny CNN classifier (``priorpose train-classifier``).
+
+    Args:
+        context: build context; its ``priors`` restrict the answers to known categories and
+            its ``device`` is the default device.
+        checkpoint: weights file; default ``priorpose/assets/models/classifier.safetensors``.
+        device: torch device (default the context's).
+    """
+    from priorpose.classify.learned import LearnedClassifier
+    from priorpose.errors import CheckpointError
+
+    path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        raise CheckpointError(
+            f"classifier checkpoint {path} does not exist. Train one with "
+            f"`priorpose train-classifier --data DATA_DIR --out {path}` or pass "
+            "checkpoint=PATH"
+        )
+    return LearnedClassifier.from_checkpoint(path, device=device or context.device,
+                                             allowed=list(context.priors) or None)
+
+
+@hookimpl
+def priorpose_register_classifiers(registry: Registry) -> None:
+    registry.register("learned", build_learned_classifier,
+                      description="PointNet + tiny CNN on points and crop (trained weights)")

@@ -1,0 +1,194 @@
+"""``priorpose bench [model|fusion|all]``: CPU latency, training throughput, fusion scaling.
+
+- ``model``: forward latency per object (B=1) and per batch of 8, and training samples/s
+  (forward + loss + backward + AdamW step, batch 8), for the ``cpu-small`` and ``paper``
+  presets on random inputs of the preset's sizes.
+- ``fusion``: the seeded vs dense fusion transformer (``paper`` widths) at L = 768, 1536,
+  3072, 6144 tokens (2/3 observation, 1/3 prior): forward time and peak memory. Peak memory is
+  the process's maximum resident set size after one forward (``resource.getrusage``
+  ``ru_maxrss``) minus its resident set size just before it (``/proc/self/statm``), each
+  configuration in a fresh subprocess; a lower bound when an earlier peak (imports) was
+  higher than the forward's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "bench_model", "bench_fusion"]
+
+TOKENS = (768, 1536, 3072, 6144)
+
+
+def _batch(cfg: Any, B: int, gen: Any) -> dict[str, Any]:
+    import torch
+
+    N, M, S = cfg.n_obs, cfg.n_prior, cfg.crop_size
+    pts = torch.randn(B, N, 3, generator=gen) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
+    return {"points": pts, "crop": torch.rand(B, 3, S, S, generator=gen),
+            "crop_index": torch.randint(0, S * S, (B, N), generator=gen),
+            "prior": torch.randn(B, M, 3, generator=gen) * 0.2,
+            "category_id": torch.randint(0, len(cfg.categories), (B,), generator=gen)}
+
+
+def _targets(batch: dict[str, Any], B: int, gen: Any) -> dict[str, Any]:
+    import numpy as np
+    import torch
+
+    from priorpose.geometry.rotations import random_rotation
+
+    rng = np.random.default_rng(0)
+    R = torch.stack([torch.as_tensor(random_rotation(rng), dtype=torch.float32)
+                     for _ in range(B)])
+    N, M = batch["points"].shape[1], batch["prior"].shape[1]
+    size = torch.rand(B, 3, generator=gen) * 0.2 + 0.05
+    return {"rotation": R, "translation": batch["points"].mean(1), "size": size,
+            "scale": size.norm(dim=1), "nocs": torch.rand(B, N, 3, generator=gen) - 0.5,
+            "model": torch.rand(B, 1024, 3, generator=gen) - 0.5,
+            "handle_visible": torch.ones(B, dtype=torch.bool),
+            "sym": torch.zeros(B, dtype=torch.long), "_M": M}
+
+
+def _time(fn, repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    t = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - t) / repeats
+
+
+def bench_model(presets: list[str], repeats: int = 3, train_steps: int = 3) -> list[dict]:
+    """Latency (ms) per object and per batch of 8, and training samples/s, per preset."""
+    import torch
+
+    from priorpose.losses import LossConfig, PriorPoseLoss
+    from priorpose.models.priorpose_net import PriorPoseNet, get_preset
+
+    rows = []
+    for name in presets:
+        cfg = get_preset(name)
+        torch.manual_seed(0)
+        gen = torch.Generator().manual_seed(0)
+        net = PriorPoseNet(cfg).eval()
+        b1, b8 = _batch(cfg, 1, gen), _batch(cfg, 8, gen)
+        with torch.inference_mode():
+            t1 = _time(lambda b=b1, net=net: net(b), repeats)
+            t8 = _time(lambda b=b8, net=net: net(b), repeats)
+        loss = PriorPoseLoss(LossConfig())
+        tb = {**b8, **_targets(b8, 8, gen)}
+        tb.pop("_M")
+        opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
+        net.train()
+
+        def step(net=net, tb=tb, opt=opt, loss=loss):
+            out = loss(net(tb), tb)["total"]
+            opt.zero_grad()
+            out.backward()
+            opt.step()
+
+        ts = _time(step, train_steps)
+        rows.append({"preset": name, "params_M": sum(p.numel() for p in net.parameters()) / 1e6,
+                     "forward_ms_per_object_B1": 1000 * t1, "forward_ms_batch8": 1000 * t8,
+                     "forward_ms_per_object_B8": 1000 * t8 / 8, "train_samples_per_s": 8 / ts})
+    return rows
+
+
+def _current_rss_kib() -> int:
+    """Resident set size now (KiB; Linux ``/proc/self/statm``), else the max RSS so far."""
+    try:
+        import os
+
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+        return pages * os.sysconf("SC_PAGE_SIZE") // 1024
+    except (OSError, ValueError, IndexError):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
+def _fusion_once(fusion: str, L: int, repeats: int) -> dict:
+    import torch
+
+    from priorpose.models.priorpose_net import _Fusion, get_preset
+
+    torch.set_num_threads(2)
+    cfg = get_preset("paper").replace(fusion=fusion)
+    torch.manual_seed(0)
+    f = _Fusion(cfg).eval()
+    n_obs, n_prior = 2 * L // 3, L - 2 * L // 3
+    D = cfg.d_model
+    x = (torch.randn(1, n_obs, D), torch.randn(1, n_obs, 3),
+         torch.randn(1, n_prior, D), torch.randn(1, n_prior, 3))
+    before = _current_rss_kib()
+    with torch.inference_mode():
+        f(*x)
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        t = _time(lambda: f(*x), repeats, warmup=0)
+    return {"fusion": fusion, "tokens": L, "forward_ms": 1000 * t,
+            "peak_rss_delta_MiB": (peak - before) / 1024}
+
+
+def bench_fusion(tokens=TOKENS, repeats: int = 2) -> list[dict]:
+    """Seeded vs dense fusion, B=1, each (fusion, L) in a fresh subprocess."""
+    rows = []
+    for L in tokens:
+        for fusion in ("seeded", "dense"):
+            code = ("import json,sys; from priorpose.cli.bench_cmd import _fusion_once; "
+                    f"print(json.dumps(_fusion_once({fusion!r}, {L}, {repeats})))")
+            res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+            if res.returncode:
+                rows.append({"fusion": fusion, "tokens": L,
+                             "error": res.stderr.strip().splitlines()[-1:]})
+            else:
+                rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    return rows
+
+
+def _table(rows: list[dict]) -> str:
+    if not rows:
+        return ""
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    fmt = [{k: (f"{r[k]:.2f}" if isinstance(r.get(k), float) else str(r.get(k, "")))
+            for k in keys} for r in rows]
+    w = {k: max(len(k), *(len(f[k]) for f in fmt)) for k in keys}
+    lines = ["  ".join(k.ljust(w[k]) for k in keys)]
+    lines += ["  ".join(f[k].ljust(w[k]) for k in keys) for f in fmt]
+    return "\n".join(lines)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(args.threads)
+    result: dict[str, Any] = {"threads": args.threads, "torch": torch.__version__}
+    if args.what in ("model", "all"):
+        result["model"] = bench_model(args.presets.split(","), args.repeats)
+        print(_table(result["model"]))
+    if args.what in ("fusion", "all"):
+        tokens = [int(t) for t in args.tokens.split(",")]
+        result["fusion"] = bench_fusion(tokens, args.repeats)
+        print(_table(result["fusion"]))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``priorpose bench`` to the CLI."""
+    p = subparsers.add_parser("bench", help="CPU latency / throughput / fusion benchmarks",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("what", nargs="?", choices=("model", "fusion", "all"), default="all")
+    p.add_argument("--presets", default="cpu-small,paper")
+    p.add_argument("--tokens", default=",".join(map(str, TOKENS)))
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--out", default="outputs/bench.json")
+    p.set_defaults(func=_run)

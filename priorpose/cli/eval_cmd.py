@@ -1,0 +1,99 @@
+"""``priorpose eval``: score saved NOCS results, or run an estimator over a NOCS-format dataset.
+
+    priorpose eval --results FILE_OR_DIR [--iou official|exact] [--out REPORT_DIR]
+    priorpose eval --data DIR --config CFG [--checkpoint C] [--out DIR] [--split test]
+                   [--limit N] [--iou official|exact]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from priorpose.errors import ConfigError
+
+__all__ = ["register", "run", "records_from_dataset"]
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``eval`` subcommand to an ``argparse`` subparsers object."""
+    p = subparsers.add_parser(
+        "eval",
+        help="NOCS benchmark mAP (3D IoU, degree/cm) of saved results or of a model",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--results", type=Path, help="a results_*.pkl file or a folder of them")
+    src.add_argument("--data", type=Path, help="a NOCS-format dataset root to run a model on")
+    p.add_argument("--config", type=Path, help="estimator config (with --data)")
+    p.add_argument("--checkpoint", type=Path, default=None, help="model checkpoint (with --data)")
+    p.add_argument("--split", default="test", help="dataset subset (with --data; default test)")
+    p.add_argument("--limit", type=int, default=None, help="evaluate only the first N frames")
+    p.add_argument("--iou", choices=["official", "exact"], default="official",
+                   help="3D IoU variant (default: official, the published numbers' quirk)")
+    p.add_argument("--out", type=Path, default=None, help="report folder (metrics.json, ...)")
+    p.set_defaults(func=run)
+    return p
+
+
+def records_from_dataset(
+    data: Path, config: Path, checkpoint: Path | None, split: str, limit: int | None
+) -> list:
+    """Run the estimator on GT detections (from the instance masks) of every frame."""
+    from priorpose.core import NOCS_CATEGORIES, Detection
+    from priorpose.data.nocs_format import list_frames, read_frame
+    from priorpose.estimator import PoseEstimator
+    from priorpose.eval.records import EvalRecord
+
+    estimator = PoseEstimator.from_config(config, checkpoint=checkpoint)
+    refs = list_frames(data, split)
+    if limit is not None:
+        refs = refs[:limit]
+    records = []
+    for i, ref in enumerate(refs):
+        nf = read_frame(ref)
+        objs = [o for o in nf.objects
+                if not getattr(o, "is_distractor", False) and o.category in NOCS_CATEGORIES]
+        objs = [o for o in objs if np.any(nf.instance_mask == o.instance_id)]
+        dets = [Detection(nf.instance_mask == o.instance_id, o.category, 1.0) for o in objs]
+        preds = estimator.predict(nf.frame, dets) if dets else []
+        gt_ids = np.array([NOCS_CATEGORIES.index(o.category) + 1 for o in objs], dtype=np.int32)
+        gt_sRT = np.tile(np.eye(4), (len(objs), 1, 1))
+        for k, o in enumerate(objs):
+            gt_sRT[k, :3, :3] = o.scale * np.asarray(o.rotation)
+            gt_sRT[k, :3, 3] = o.translation
+        gt_ext = np.array([np.asarray(o.size) / o.scale for o in objs]).reshape(-1, 3)
+        hv = np.array([int(bool(o.handle_visible)) for o in objs], dtype=np.int32)
+        pred_rec = EvalRecord.from_poses(str(getattr(ref, "name", i)), [], preds)
+        records.append(EvalRecord(
+            pred_rec.image_id, gt_ids, gt_sRT, gt_ext, hv, pred_rec.pred_class_ids,
+            pred_rec.pred_sRT, pred_rec.pred_scales, pred_rec.pred_scores,
+        ))
+    return records
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``priorpose eval``; prints the table, writes the report if ``--out``."""
+    from priorpose.eval import evaluate, format_table, read_results, write_report, write_results
+
+    if args.results is not None:
+        records = read_results(args.results)
+    else:
+        if args.config is None:
+            raise ConfigError("--data needs --config CFG (and usually --checkpoint C)")
+        records = records_from_dataset(args.data, args.config, args.checkpoint, args.split,
+                                       args.limit)
+        if args.out is not None:
+            write_results(records, Path(args.out) / "results")
+    if args.limit is not None and args.results is not None:
+        records = records[: args.limit]
+    result = evaluate(records, iou=args.iou)
+    print(format_table(result))
+    if args.out is not None:
+        paths = write_report(result, args.out)
+        print(f"report written to {Path(args.out)} ({', '.join(p.name for p in paths.values())})")
+    return 0

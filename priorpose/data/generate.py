@@ -1,0 +1,175 @@
+"""Generate a synthetic NOCS-format dataset at scale: deterministic, parallel, resumable.
+
+Frame ``i`` of a split is rendered from the scene seed :func:`frame_seed` ``(seed, split, i)``
+and written by :func:`priorpose.data.nocs_format.write_frame` to
+``OUT/{split}/{i // 10:05d}/{i % 10:04d}_*`` (ten frames per folder, as CAMERA25). A frame is
+finished when its ``_label.pkl`` exists (written last, by rename), so an interrupted run
+resumes where it stopped. ``OUT/{split}/manifest.json`` records the recipe and the counts.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from priorpose.core.camera import CameraIntrinsics
+from priorpose.core.prior import NOCS_CATEGORIES
+from priorpose.data import safe_pickle
+from priorpose.data.nocs_format import write_frame
+from priorpose.errors import DatasetError
+
+__all__ = ["GENERATOR_VERSION", "GenerationConfig", "frame_seed", "frame_prefix", "generate"]
+
+#: Bump whenever the same seed would produce different files.
+GENERATOR_VERSION = "1"
+
+_SPLITS = ("train", "val", "test")
+
+
+def frame_seed(seed: int, split: str, index: int) -> int:
+    """The scene seed of frame ``index`` of ``split`` in a dataset seeded ``seed``."""
+    if split not in _SPLITS:
+        raise DatasetError(f"split {split!r} is not valid. Valid: {list(_SPLITS)}")
+    ss = np.random.SeedSequence([int(seed), _SPLITS.index(split), int(index)])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+def frame_prefix(index: int) -> str:
+    """``"{folder:05d}/{frame:04d}"``, ten frames per folder."""
+    return f"{index // 10:05d}/{index % 10:04d}"
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    """What to generate.
+
+    Attributes:
+        split: ``train``, ``val`` or ``test`` (picks the disjoint procedural instance range).
+        frames: number of frames.
+        seed: dataset seed.
+        intrinsics: the camera (CAMERA25 by default).
+        n_objects: inclusive range of category objects per scene.
+        n_distractors: inclusive range of distractors per scene.
+        categories: categories to draw from.
+        noise: depth noise on (the default :class:`priorpose.synth.DepthNoise`) or off.
+    """
+
+    split: str
+    frames: int
+    seed: int
+    intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics.camera25)
+    n_objects: tuple[int, int] = (1, 6)
+    n_distractors: tuple[int, int] = (0, 2)
+    categories: tuple[str, ...] = NOCS_CATEGORIES
+    noise: bool = True
+
+    def recipe(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["intrinsics"] = asdict(self.intrinsics)
+        d["n_objects"], d["n_distractors"] = list(self.n_objects), list(self.n_distractors)
+        d["categories"] = list(self.categories)
+        return d
+
+
+def _render_one(args: tuple[GenerationConfig, str, int]) -> int:
+    from priorpose.synth import DepthNoise, render_scene, sample_scene
+
+    cfg, split_dir, index = args
+    s = frame_seed(cfg.seed, cfg.split, index)
+    scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
+                         n_distractors=cfg.n_distractors, categories=cfg.categories)
+    rendered = render_scene(scene, DepthNoise() if cfg.noise else None, nthreads=1)
+    write_frame(split_dir, frame_prefix(index), rendered)
+    return index
+
+
+def _label_path(split_dir: Path, index: int) -> Path:
+    return split_dir / f"{frame_prefix(index)}_label.pkl"
+
+
+def _count(split_dir: Path, frames: int) -> dict[str, Any]:
+    cats: Counter[str] = Counter()
+    n_done = n_inst = n_dis = 0
+    for i in range(frames):
+        lp = _label_path(split_dir, i)
+        if not lp.is_file():
+            continue
+        n_done += 1
+        ids = np.asarray(safe_pickle.load(lp)["class_ids"]).reshape(-1)
+        n_inst += len(ids)
+        cats.update(NOCS_CATEGORIES[int(c) - 1] for c in ids)
+        meta = lp.with_name(lp.name.replace("_label.pkl", "_meta.txt")).read_text().split("\n")
+        n_dis += sum(1 for m in meta if len(m.split()) >= 2 and m.split()[1] == "0")
+    return {"frames_complete": n_done, "instances": n_inst, "distractors": n_dis,
+            "per_category": {c: cats.get(c, 0) for c in NOCS_CATEGORIES}}
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def generate(
+    out_dir: str | Path,
+    config: GenerationConfig,
+    workers: int = 1,
+    progress: bool = True,
+    name: str = "custom",
+) -> dict[str, Any]:
+    """Render the frames of ``config`` not yet finished in ``out_dir/{split}``; return the manifest.
+
+    Args:
+        out_dir: dataset folder; the split goes to ``out_dir/{split}``.
+        config: the recipe.
+        workers: processes (each renders with one raycasting thread).
+        progress: show a tqdm bar.
+        name: dataset name stored in the manifest (e.g. ``"SynthNOCS"``).
+
+    Raises:
+        DatasetError: ``out_dir/{split}`` holds a manifest of a different recipe or version.
+    """
+    from tqdm import tqdm
+
+    split_dir = Path(out_dir) / config.split
+    split_dir.mkdir(parents=True, exist_ok=True)
+    man_path = split_dir / "manifest.json"
+    recipe = config.recipe()
+    if man_path.is_file():
+        old = json.loads(man_path.read_text())
+        same = {k: old.get("recipe", {}).get(k) == recipe[k] for k in recipe if k != "frames"}
+        if old.get("generator_version") != GENERATOR_VERSION or not all(same.values()):
+            diff = [k for k, v in same.items() if not v]
+            raise DatasetError(
+                f"{man_path} was written by generator {old.get('generator_version')!r} with a "
+                f"different recipe ({diff or 'version'}); use another --out folder"
+            )
+    todo = [i for i in range(config.frames) if not _label_path(split_dir, i).is_file()]
+    manifest = {"name": name, "generator_version": GENERATOR_VERSION, "recipe": recipe,
+                "frames": config.frames}
+    _write_json(man_path, {**manifest, "frames_complete": config.frames - len(todo)})
+    bar = tqdm(total=config.frames, initial=config.frames - len(todo), disable=not progress,
+               desc=f"synth {config.split}", unit="frame")
+    jobs = [(config, str(split_dir), i) for i in todo]
+    try:
+        if workers <= 1:
+            for j in jobs:
+                _render_one(j)
+                bar.update()
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers) as pool:
+                for _ in pool.imap_unordered(_render_one, jobs, chunksize=1):
+                    bar.update()
+    finally:
+        bar.close()
+    manifest.update(_count(split_dir, config.frames))
+    _write_json(man_path, manifest)
+    return manifest

@@ -1,0 +1,275 @@
+"""Per-object training samples from NOCS-format folders (real or synthetic).
+
+Each item is one annotated object instance, as the dict of tensors pinned in
+``docs/contracts.md``. Points and crop come from :func:`priorpose.observation.extract_observation`
+(the function inference uses), so training and inference see identical inputs.
+
+Label conventions:
+
+- ``nocs`` (the GT NOCS of each sampled point) is computed from the pose labels as
+  ``(p - t) @ R / scale`` of the clean (pre-jitter) observed point, not read from the coord map.
+  For synthetic data both agree up to the 1/255 quantization; for the public data the labels
+  are the reference (SPD re-centred the mug labels, so the mug coord maps disagree with them).
+- Symmetric categories (bottle, bowl, can; continuous symmetry about y) get their rotation
+  label canonicalized: of all equivalent ``R @ R_y(theta)`` the one is chosen under which the
+  direction from the object centre to the camera has zero canonical x component and positive
+  z, i.e. the camera looks at the object's canonical +z side. ``nocs`` and ``model`` are
+  rotated with it (``R_y(theta)^T``); the prior, being a category mean, is left as is. The mug
+  is not canonicalized (its symmetry depends on the handle's visibility).
+"""
+
+from __future__ import annotations
+
+import functools
+import zlib
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from priorpose.core.prior import NOCS_CATEGORIES, CategoryPrior, default_symmetry
+from priorpose.data.nocs_format import FrameRef, list_frames, read_frame
+from priorpose.errors import DatasetError, UnknownCategoryError
+from priorpose.geometry.rotations import rotation_about_axis
+from priorpose.observation import extract_observation
+
+__all__ = ["Augment", "ObjectSampleDataset", "canonicalize_symmetric_rotation"]
+
+
+def canonicalize_symmetric_rotation(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` rotation ``R_y(theta)`` such that ``R @ R_y(theta)`` is the canonical label.
+
+    Under the canonical label the unit vector from the object centre towards the camera,
+    expressed in the object frame, has x = 0 and z >= 0. Returns the identity when the camera
+    lies on the object's y axis (every theta is then equivalent).
+    """
+    v = -np.asarray(rotation, dtype=np.float64).T @ np.asarray(translation, dtype=np.float64)
+    r = np.hypot(v[0], v[2])
+    if r < 1e-9 * max(np.linalg.norm(v), 1e-12):
+        return np.eye(3)
+    return rotation_about_axis("y", float(np.arctan2(v[0], v[2])))
+
+
+@dataclass
+class Augment:
+    """Random observation augmentation with labels transformed to match (outside the network).
+
+    The observed points ``p = scale R n + t`` become ``p' = R_d (k * (p - t)) + t + t_d`` with
+    ``k`` a per-object-axis scale (``R diag(k) R^T``), a rotation perturbation ``R_d`` and a
+    shift ``t_d``; then the labels are ``R' = R_d R``, ``t' = t + t_d``, ``size' = k * size``,
+    ``scale' = ||size'||``, ``nocs' = nocs * k * scale / scale'`` (model points likewise), so
+    ``scale' R' nocs' + t' = p'`` holds exactly. Point jitter is added afterwards (not in the
+    labels). The colour of the crop is jittered with kornia.
+
+    Attributes:
+        rotation_deg: each Euler angle of ``R_d`` uniform in +- this.
+        translation_m: each component of ``t_d`` uniform in +- this (metres).
+        scale_range: range of each of ``k``'s components.
+        jitter_sigma, jitter_clip: point noise ``clip(sigma * randn, +-clip)`` (m).
+        brightness, contrast, saturation: colour factors uniform in ``1 +- value``.
+    """
+
+    rotation_deg: float = 20.0
+    translation_m: float = 0.02
+    scale_range: tuple[float, float] = (0.8, 1.2)
+    jitter_sigma: float = 0.001
+    jitter_clip: float = 0.005
+    brightness: float = 0.2
+    contrast: float = 0.2
+    saturation: float = 0.3
+
+    def geometry(self, s: dict[str, np.ndarray], rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Transform ``points, rotation, translation, size, scale, nocs, model`` (numpy)."""
+        from scipy.spatial.transform import Rotation
+
+        R, t = s["rotation"], s["translation"]
+        scale = float(s["scale"])
+        a = np.radians(rng.uniform(-self.rotation_deg, self.rotation_deg, 3))
+        R_d = Rotation.from_euler("xyz", a).as_matrix()
+        t_d = rng.uniform(-self.translation_m, self.translation_m, 3)
+        k = rng.uniform(*self.scale_range, 3)
+        stretch = R @ np.diag(k) @ R.T
+        p = (s["points"] - t) @ stretch.T @ R_d.T + t + t_d
+        size = s["size"] * k
+        new_scale = float(np.linalg.norm(size))
+        f = k * scale / new_scale
+        out = dict(s)
+        out.update(points=p, rotation=R_d @ R, translation=t + t_d, size=size,
+                   scale=np.float64(new_scale), nocs=s["nocs"] * f, model=s["model"] * f)
+        return out
+
+    def jitter(self, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        n = np.clip(self.jitter_sigma * rng.standard_normal(points.shape), -self.jitter_clip,
+                    self.jitter_clip)
+        return points + n
+
+    def color(self, crop: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
+        """Jitter a ``(3, S, S)`` float [0, 1] crop (brightness, contrast, saturation)."""
+        from kornia import enhance
+
+        x = crop[None]
+        x = enhance.adjust_brightness_accumulative(x, float(rng.uniform(1 - self.brightness,
+                                                                        1 + self.brightness)))
+        x = enhance.adjust_contrast(x, float(rng.uniform(1 - self.contrast, 1 + self.contrast)))
+        x = enhance.adjust_saturation(x, float(rng.uniform(1 - self.saturation,
+                                                           1 + self.saturation)))
+        return x[0].clamp(0, 1)
+
+
+@dataclass(frozen=True)
+class _Item:
+    ref: FrameRef
+    instance_id: int
+    category: str
+
+
+class ObjectSampleDataset(Dataset):
+    """One item per annotated object instance with enough valid depth.
+
+    Args:
+        roots: NOCS-format folder(s) (see :func:`priorpose.data.nocs_format.list_frames`).
+        priors: category -> prior; the shipped defaults when None.
+        subset: subset filter passed to ``list_frames`` (e.g. ``"CAMERA/train"``).
+        categories: the categories to keep; ``category_id`` indexes this tuple.
+        n_points: observed points per item (N).
+        crop_size: crop side (S).
+        n_prior_points: prior points (M).
+        n_model_points: model points (P).
+        min_points: objects with fewer valid masked depth pixels are skipped (counted in
+            :attr:`skipped`).
+        augment: an :class:`Augment`, or None for deterministic items.
+        canonicalize_symmetric: canonicalize symmetric categories' rotation labels about y.
+        seed: base seed of the per-item random draws.
+
+    Items (default collate stacks them): ``points (N,3) f32`` camera m, ``crop (3,S,S) f32``
+    in [0, 1], ``crop_index (N,) i64``, ``category_id () i64``, ``prior (M,3) f32``,
+    ``rotation (3,3) f32``, ``translation (3,) f32``, ``size (3,) f32`` m, ``scale () f32``,
+    ``nocs (N,3) f32``, ``model (P,3) f32``, ``handle_visible () bool``, ``sym () i64``.
+    """
+
+    def __init__(
+        self,
+        roots: str | Path | Sequence[str | Path],
+        priors: dict[str, CategoryPrior] | None = None,
+        subset: str | None = None,
+        categories: Sequence[str] = NOCS_CATEGORIES,
+        n_points: int = 1024,
+        crop_size: int = 224,
+        n_prior_points: int = 1024,
+        n_model_points: int = 1024,
+        min_points: int = 32,
+        augment: Augment | None = None,
+        canonicalize_symmetric: bool = True,
+        seed: int = 0,
+    ):
+        if priors is None:
+            from priorpose.core.prior import load_default_priors
+
+            priors = load_default_priors()
+        self.categories = tuple(categories)
+        missing = [c for c in self.categories if c not in priors]
+        if missing:
+            raise UnknownCategoryError("prior for category", missing[0], priors)
+        self.priors = {c: priors[c].resampled(n_prior_points).astype(np.float32)
+                       for c in self.categories}
+        self.sym = {c: int(priors[c].symmetry.kind == "continuous_y"
+                           or default_symmetry(c).kind == "continuous_y") for c in self.categories}
+        self.n_points, self.crop_size = n_points, crop_size
+        self.n_model_points, self.min_points = n_model_points, min_points
+        self.augment, self.canonicalize, self.seed = augment, canonicalize_symmetric, seed
+        roots = [roots] if isinstance(roots, (str, Path)) else list(roots)
+        self.skipped: Counter[str] = Counter()
+        self.items: list[_Item] = []
+        for root in roots:
+            for ref in list_frames(root, subset):
+                self._index(ref)
+
+    def _index(self, ref: FrameRef) -> None:
+        try:
+            fr = read_frame(ref, with_models=False)
+        except DatasetError:
+            self.skipped["unreadable frame"] += 1
+            return
+        valid = fr.frame.valid_depth
+        for o in fr.objects:
+            if o.is_distractor:
+                continue
+            if o.category not in self.categories:
+                self.skipped["category not selected"] += 1
+            elif not o.has_pose:
+                self.skipped["no pose label"] += 1
+            elif np.count_nonzero(valid & (fr.instance_mask == o.instance_id)) < self.min_points:
+                self.skipped[f"fewer than {self.min_points} points"] += 1
+            else:
+                self.items.append(_Item(ref, o.instance_id, o.category))
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    @functools.lru_cache(maxsize=2)  # noqa: B019 - consecutive items often share a frame
+    def _frame(self, ref: FrameRef):
+        return read_frame(ref, with_models=True)
+
+    def _model(self, pts: np.ndarray | None, key: str) -> np.ndarray:
+        if pts is None:
+            raise DatasetError(f"no model points found for model {key!r} (obj_models missing?)")
+        rng = np.random.default_rng(zlib.crc32(key.encode()))
+        n = self.n_model_points
+        idx = rng.choice(len(pts), n, replace=len(pts) < n)
+        return np.asarray(pts[idx], dtype=np.float64)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        item = self.items[index]
+        if self.augment is None:
+            rng = np.random.default_rng((self.seed, index))
+        else:  # differs per epoch and DataLoader worker (torch reseeds those)
+            rng = np.random.default_rng((self.seed, index, torch.initial_seed() % 2**32,
+                                         int(torch.randint(0, 2**31, ()).item())))
+        fr = self._frame(item.ref)
+        obj = next(o for o in fr.objects if o.instance_id == item.instance_id)
+        obs = extract_observation(fr.frame.color, fr.frame.depth, fr.frame.intrinsics,
+                                  fr.instance_mask == obj.instance_id, self.n_points,
+                                  self.crop_size, rng, self.min_points)
+        if obs is None:  # cannot happen for indexed items unless the files changed
+            raise DatasetError(f"{item.ref.prefix}: object {obj.instance_id} lost its points")
+        assert obj.rotation is not None and obj.translation is not None and obj.size is not None
+        R, t = obj.rotation.astype(np.float64), obj.translation.astype(np.float64)
+        scale = float(obj.scale) if obj.scale else float(np.linalg.norm(obj.size))
+        p = obs.points.astype(np.float64)
+        s = {"points": p, "rotation": R, "translation": t, "size": obj.size.astype(np.float64),
+             "scale": np.float64(scale), "nocs": (p - t) @ R / scale,
+             "model": self._model(obj.model_points, f"{item.ref.subset}/{obj.model_id}")}
+        if self.augment is not None:
+            s = self.augment.geometry(s, rng)
+            s["points"] = self.augment.jitter(s["points"], rng)
+        if self.canonicalize and self.sym[item.category]:
+            R_y = canonicalize_symmetric_rotation(s["rotation"], s["translation"])
+            s["rotation"] = s["rotation"] @ R_y
+            s["nocs"] = s["nocs"] @ R_y  # n' = R_y^T n, row vectors
+            s["model"] = s["model"] @ R_y
+        crop = torch.from_numpy(np.array(obs.crop)).permute(2, 0, 1).float() / 255.0
+        if self.augment is not None:
+            crop = self.augment.color(crop, rng)
+
+        def f32(a) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(a, dtype=np.float32))
+
+        return {
+            "points": f32(s["points"]),
+            "crop": crop,
+            "crop_index": torch.as_tensor(obs.crop_index, dtype=torch.int64),
+            "category_id": torch.tensor(self.categories.index(item.category), dtype=torch.int64),
+            "prior": torch.from_numpy(self.priors[item.category]),
+            "rotation": f32(s["rotation"]),
+            "translation": f32(s["translation"]),
+            "size": f32(s["size"]),
+            "scale": f32(s["scale"]),
+            "nocs": f32(s["nocs"]),
+            "model": f32(s["model"]),
+            "handle_visible": torch.tensor(bool(obj.handle_visible)),
+            "sym": torch.tensor(self.sym[item.category], dtype=torch.int64),
+        }

@@ -1,0 +1,119 @@
+"""The weighted training objective of PriorPose (paper Eq. total loss) with per-term toggles."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from priorpose.errors import ConfigError, InvalidInputError
+from priorpose.losses.chamfer import chamfer_squared
+from priorpose.losses.consistency import camera_consistency, canonical_consistency
+from priorpose.losses.nocs import nocs_loss
+from priorpose.losses.pose import pose_loss
+
+__all__ = ["LossConfig", "PriorPoseLoss", "LOSS_KEYS"]
+
+#: the keys of the dict :class:`PriorPoseLoss` returns, always all present
+LOSS_KEYS = ("nocs", "reliability", "rotation", "translation", "size", "pose", "rec", "can", "cam",
+             "total")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Weights, thresholds and toggles of the objective.
+
+    Attributes:
+        w_nocs: ``lambda_1`` on the reliability-weighted NOCS term.
+        w_reliability: weight of the reliability calibration (BCE to ``exp(-e / tau_rel)``).
+        w_pose: ``lambda_2`` on the pose term.
+        w_rotation, w_translation, w_size: ``lambda_R``, ``lambda_t``, ``lambda_s`` inside it.
+        w_rec, w_can, w_cam: ``lambda_3..5``.
+        use_rec, use_can, use_cam: toggles (a disabled term is reported as 0).
+        nocs_beta: Smooth-L1 transition (NOCS units).
+        tau_rel: error scale of the reliability target (NOCS units).
+        tau_can: canonical filter threshold (NOCS units).
+        tau_cam: camera filter threshold (m).
+        cam_normalize: measure ``L_cam`` in NOCS units (divide by ``||s_gt||``).
+    """
+
+    w_nocs: float = 1.0
+    w_reliability: float = 0.1
+    w_pose: float = 1.0
+    w_rotation: float = 1.0
+    w_translation: float = 1.0
+    w_size: float = 1.0
+    w_rec: float = 5.0
+    w_can: float = 5.0
+    w_cam: float = 5.0
+    use_rec: bool = True
+    use_can: bool = True
+    use_cam: bool = True
+    nocs_beta: float = 0.1
+    tau_rel: float = 0.05
+    tau_can: float = 0.05
+    tau_cam: float = 0.02
+    cam_normalize: bool = True
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> LossConfig:
+        """Build from a plain dict; unknown keys raise :class:`ConfigError` listing the valid."""
+        valid = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(d) - set(valid))
+        if unknown:
+            raise ConfigError(f"unknown loss config key(s) {unknown}. Valid: {valid}")
+        return cls(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class PriorPoseLoss(nn.Module):
+    """``forward(pred, gt) -> dict`` of named scalar tensors (:data:`LOSS_KEYS`).
+
+    ``pred`` is the output of :class:`~priorpose.models.PriorPoseNet` (with ``model`` None for
+    the ``noprior`` variant, which disables rec/can/cam) plus the ``points`` it was given;
+    ``gt`` has ``rotation (B,3,3)``, ``translation (B,3)``, ``size (B,3)``, ``scale (B,)``,
+    ``nocs (B,N,3)``, ``model (B,P,3)``, ``sym (B,)`` (``points (B,N,3)`` is read from ``gt``
+    when ``pred`` lacks it).
+    """
+
+    def __init__(self, cfg: LossConfig | None = None):
+        super().__init__()
+        self.cfg = cfg or LossConfig()
+
+    def forward(self, pred: dict[str, Any], gt: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        c = self.cfg
+        for key in ("rotation", "translation", "size", "nocs", "sym"):
+            if key not in gt:
+                raise InvalidInputError(f"ground truth lacks {key!r}; it has {sorted(gt)}")
+        n = nocs_loss(pred["nocs"], gt["nocs"], pred["reliability"], c.nocs_beta, c.tau_rel)
+        p = pose_loss(pred["rotation"], pred["translation"], pred["size"], gt["rotation"],
+                      gt["translation"], gt["size"], gt["sym"])
+        pose = c.w_rotation * p.rotation + c.w_translation * p.translation + c.w_size * p.size
+        zero = pred["nocs"].new_zeros(())
+        rec = can = cam = zero
+        model = pred.get("model")
+        if model is not None and (c.use_rec or c.use_can or c.use_cam):
+            if "model" not in gt:
+                raise InvalidInputError("ground truth lacks 'model' needed by rec/can/cam")
+            if c.use_rec:
+                rec = chamfer_squared(model, gt["model"])
+            if c.use_can:
+                can = canonical_consistency(pred["nocs"], model, gt["model"], c.tau_can)
+            if c.use_cam:
+                points = pred.get("points", gt.get("points"))
+                if points is None:
+                    raise InvalidInputError("L_cam needs 'points' in pred or gt")
+                scale = gt["scale"] if "scale" in gt else gt["size"].norm(dim=-1)
+                cam = camera_consistency(points, model, pred["rotation"], pred["translation"],
+                                         pred["size"], gt["rotation"], gt["translation"], scale,
+                                         gt["model"], c.tau_cam, c.cam_normalize)
+        total = (c.w_nocs * n.nocs + c.w_reliability * n.reliability + c.w_pose * pose
+                 + c.w_rec * rec + c.w_can * can + c.w_cam * cam)
+        return {"nocs": n.nocs, "reliability": n.reliability, "rotation": p.rotation,
+                "translation": p.translation, "size": p.size, "pose": pose, "rec": rec,
+                "can": can, "cam": cam, "total": total}

@@ -1,0 +1,40 @@
+"""The PriorPose network and its parts (pure torch, CPU-friendly).
+
+``PriorPoseNet(ModelConfig)`` with presets in ``PRESETS``; fusion in
+:mod:`~priorpose.models.transformer`, point ops in :mod:`~priorpose.models.ops`.
+"""
+
+from priorpose.models.heads import rotation_6d_to_matrix
+from priorpose.models.image_encoders import (
+    IMAGE_ENCODERS,
+    CompactCNN,
+    Dinov2Encoder,
+    ImageEncoder,
+    build_image_encoder,
+    register_builtin_image_encoders,
+    sample_point_features,
+)
+from priorpose.models.pointnet2 import PointNet2Encoder
+from priorpose.models.priorpose_net import PRESETS, ModelConfig, PriorPoseNet, get_preset
+from priorpose.models.transformer import DenseTransformer, SeededTransformer
+from priorpose.models.umeyama import BatchedSimilarity, umeyama_batched
+
+__all__ = [
+    "IMAGE_ENCODERS",
+    "PRESETS",
+    "BatchedSimilarity",
+    "CompactCNN",
+    "DenseTransformer",
+    "Dinov2Encoder",
+    "ImageEncoder",
+    "ModelConfig",
+    "PointNet2Encoder",
+    "PriorPoseNet",
+    "SeededTransformer",
+    "build_image_encoder",
+    "get_preset",
+    "register_builtin_image_encoders",
+    "rotation_6d_to_matrix",
+    "sample_point_features",
+    "umeyama_batched",
+]

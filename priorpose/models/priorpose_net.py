@@ -1,0 +1,278 @@
+"""The PriorPose network: tokens, fusion, heads; its config and named presets.
+
+Convention: inputs are camera-frame points in metres and an NOCS prior; outputs follow
+``p_cam = ||s|| R p_nocs + t`` (see :mod:`priorpose.core.pose`). Internally the observed points
+are centred on their mean ``c`` and divided by a robust radius ``rho`` (a quantile of the
+distances to ``c``); translation is predicted as ``t = c + rho t_n`` and size as ``s = rho s_n``,
+so the network sees the same numbers at any distance and object size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import torch
+from torch import nn
+
+from priorpose.errors import ConfigError, InvalidInputError, ShapeError, UnknownNameError
+from priorpose.models.heads import DeformationHead, NocsHead, PoseRegressor
+from priorpose.models.image_encoders import ImageEncoder, build_image_encoder
+from priorpose.models.pointnet2 import PointNet2Encoder
+from priorpose.models.tokens import ObservationTokenizer, PriorTokenizer
+from priorpose.models.transformer import DenseTransformer, SeededTransformer
+
+__all__ = ["ModelConfig", "PRESETS", "get_preset", "PriorPoseNet", "normalize_points"]
+
+_FUSIONS = ("seeded", "dense")
+_VARIANTS = ("joint", "serial", "noprior")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of :class:`PriorPoseNet` (defaults: the paper's).
+
+    Attributes:
+        d_model: token width ``D``.
+        n_blocks: fusion blocks.
+        n_heads: attention heads ``H``.
+        n_obs_seeds: ``K_o`` observation seeds (FPS).
+        n_prior_seeds: ``K_p`` prior seeds (FPS).
+        knn_k: same-stream seeds visible to each token.
+        gamma: strength of the geometry-quality logit bias.
+        use_geo_gate: use ``q_hat`` (token gate and logit bias).
+        regather_seeds: re-read seed features from the updated tokens at each block.
+        mlp_ratio: hidden width of the transformer MLPs, times ``D``.
+        dropout: dropout in the transformer.
+        n_obs: ``N_obs`` observed points the model is trained with (any count >= the first
+            PointNet++ level works at inference).
+        n_prior: ``N_prior`` prior points (fixed: one learnable embedding each).
+        crop_size: side ``S`` of the square crop (pixels).
+        n_categories: embedding tables of the prior tokens (1 to share them).
+        categories: category names in class-id order (``category_id`` indexes this).
+        image_encoder: name in :data:`~priorpose.models.image_encoders.IMAGE_ENCODERS`.
+        image_encoder_params: its keyword parameters.
+        d_geo: ``D_g`` PointNet++ feature width.
+        d_pos: ``D_p`` coordinate-MLP width.
+        pn2_width: base width of the PointNet++ MLPs.
+        pn2_npoints: centres of the two PointNet++ levels.
+        pn2_radii: ball radii per level (units of the robust radius).
+        pn2_nsamples: ball sizes per level.
+        pose_hidden: width of the pose regressor.
+        fusion: ``"seeded"`` (paper) or ``"dense"`` (full self-attention, ablation).
+        variant: ``"joint"`` (paper), ``"serial"`` (deform, then align on the detached deformed
+            prior) or ``"noprior"`` (observation stream only).
+        use_deformation: predict ``Delta``; off gives ``P_model = P_prior``.
+        radius_quantile: quantile of point-to-centre distances used as the robust radius.
+    """
+
+    d_model: int = 256
+    n_blocks: int = 6
+    n_heads: int = 4
+    n_obs_seeds: int = 96
+    n_prior_seeds: int = 64
+    knn_k: int = 32
+    gamma: float = 0.2
+    use_geo_gate: bool = True
+    regather_seeds: bool = False
+    mlp_ratio: float = 2.0
+    dropout: float = 0.0
+    n_obs: int = 1024
+    n_prior: int = 512
+    crop_size: int = 224
+    n_categories: int = 6
+    categories: tuple[str, ...] = ("bottle", "bowl", "camera", "can", "laptop", "mug")
+    image_encoder: str = "cnn"
+    image_encoder_params: dict[str, Any] = field(default_factory=dict)
+    d_geo: int = 128
+    d_pos: int = 64
+    pn2_width: int = 32
+    pn2_npoints: tuple[int, int] = (256, 64)
+    pn2_radii: tuple[tuple[float, ...], ...] = ((0.2, 0.4), (0.4, 0.8))
+    pn2_nsamples: tuple[tuple[int, ...], ...] = ((16, 32), (16, 32))
+    pose_hidden: int = 256
+    fusion: Literal["seeded", "dense"] = "seeded"
+    variant: Literal["joint", "serial", "noprior"] = "joint"
+    use_deformation: bool = True
+    radius_quantile: float = 0.9
+
+    def __post_init__(self) -> None:
+        if self.fusion not in _FUSIONS:
+            raise ConfigError(f"fusion {self.fusion!r} is not valid. Valid: {list(_FUSIONS)}")
+        if self.variant not in _VARIANTS:
+            raise ConfigError(f"variant {self.variant!r} is not valid. Valid: {list(_VARIANTS)}")
+        if self.d_model % self.n_heads:
+            raise ConfigError(f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
+        if self.n_categories not in (1, len(self.categories)):
+            raise ConfigError(f"n_categories must be 1 or len(categories)={len(self.categories)}")
+        if min(self.knn_k, self.n_obs_seeds, self.n_prior_seeds, self.n_blocks) < 1:
+            raise ConfigError("knn_k, n_obs_seeds, n_prior_seeds and n_blocks must be >= 1")
+        if not 0.0 < self.radius_quantile <= 1.0:
+            raise ConfigError(f"radius_quantile must be in (0, 1], got {self.radius_quantile}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        """Build from a plain dict (YAML/JSON); lists become tuples.
+
+        Raises:
+            ConfigError: an unknown key (the message lists the valid ones) or a bad value.
+        """
+        valid = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(d) - set(valid))
+        if unknown:
+            raise ConfigError(f"unknown model config key(s) {unknown}. Valid: {valid}")
+
+        def tup(x: Any) -> Any:
+            return tuple(tup(v) for v in x) if isinstance(x, (list, tuple)) else x
+
+        kw = {k: (tup(v) if k != "image_encoder_params" else dict(v)) for k, v in d.items()}
+        try:
+            return cls(**kw)
+        except TypeError as e:
+            raise ConfigError(f"bad model config: {e}") from e
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON/YAML-friendly dict that :meth:`from_dict` reads back."""
+        def lst(x: Any) -> Any:
+            return [lst(v) for v in x] if isinstance(x, tuple) else x
+
+        return {f.name: lst(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        return dataclasses.replace(self, **changes)
+
+
+#: Named configurations. ``paper``: Sec. 4 of the paper. ``cpu-small``: trains at 10+
+#: samples/s on 2 CPU threads (see docs/method.md for the measurement).
+PRESETS: dict[str, ModelConfig] = {
+    "paper": ModelConfig(),
+    "cpu-small": ModelConfig(
+        d_model=96, n_blocks=3, n_heads=4, n_obs_seeds=48, n_prior_seeds=32, knn_k=16,
+        n_obs=512, n_prior=256, crop_size=96, d_geo=64, d_pos=32, pn2_width=16,
+        pn2_npoints=(128, 32), pn2_nsamples=((8, 16), (8, 16)), pose_hidden=128,
+        image_encoder_params={"out_channels": 32, "width": 16},
+    ),
+}
+
+
+def get_preset(name: str) -> ModelConfig:
+    """A preset by name (raises :class:`UnknownNameError` listing the presets)."""
+    if name not in PRESETS:
+        raise UnknownNameError("model preset", name, PRESETS)
+    return PRESETS[name]
+
+
+def normalize_points(points: torch.Tensor, quantile: float = 0.9, min_radius: float = 1e-3
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Centre ``(B, N, 3)`` points on their mean and divide by a robust radius.
+
+    Returns:
+        ``xyz_n`` ``(B, N, 3)``, centre ``c`` ``(B, 3)`` (same unit as the input), radius
+        ``rho`` ``(B,)`` (the ``quantile`` of the distances to ``c``, at least ``min_radius``).
+    """
+    c = points.mean(1)
+    d = (points - c.unsqueeze(1)).norm(dim=-1)
+    rho = torch.quantile(d, quantile, dim=1).clamp_min(min_radius)
+    return (points - c.unsqueeze(1)) / rho.view(-1, 1, 1), c, rho
+
+
+class _Fusion(nn.Module):
+    """One fusion pass: the configured transformer plus the two source tags."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        D = cfg.d_model
+        self.tag_obs = nn.Parameter(torch.randn(D) * 0.02)
+        self.tag_prior = nn.Parameter(torch.randn(D) * 0.02)
+        self.net: nn.Module
+        if cfg.fusion == "seeded":
+            self.net = SeededTransformer(D, cfg.n_heads, cfg.n_blocks, cfg.n_obs_seeds,
+                                         cfg.n_prior_seeds, cfg.knn_k, cfg.gamma, cfg.use_geo_gate,
+                                         cfg.regather_seeds, cfg.mlp_ratio, cfg.dropout)
+        else:
+            self.net = DenseTransformer(D, cfg.n_heads, cfg.n_blocks, cfg.mlp_ratio, cfg.dropout)
+
+    def forward(self, t_obs: torch.Tensor, xyz: torch.Tensor, t_prior: torch.Tensor | None,
+                prior_xyz: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        t_prior = None if t_prior is None else t_prior + self.tag_prior
+        return self.net(t_obs + self.tag_obs, xyz, t_prior, prior_xyz)
+
+
+class PriorPoseNet(nn.Module):
+    """Observed points + crop + category prior -> NOCS, reliability, canonical model, pose.
+
+    Args:
+        cfg: the architecture.
+        image_encoder: an already built encoder (e.g. from the plugin registry); None builds
+            ``cfg.image_encoder`` from the built-ins.
+    """
+
+    def __init__(self, cfg: ModelConfig, image_encoder: ImageEncoder | None = None):
+        super().__init__()
+        self.cfg = cfg
+        D = cfg.d_model
+        image = image_encoder or build_image_encoder(cfg.image_encoder, cfg.image_encoder_params)
+        geometry = PointNet2Encoder(cfg.d_geo, cfg.pn2_npoints, cfg.pn2_radii, cfg.pn2_nsamples,
+                                    cfg.pn2_width)
+        self.obs_tokens = ObservationTokenizer(D, geometry, image, cfg.d_pos)
+        self.fusion = _Fusion(cfg)
+        self.nocs_head = NocsHead(D)
+        self.pose_head = PoseRegressor(D, cfg.pose_hidden)
+        if cfg.variant != "noprior":
+            self.prior_tokens = PriorTokenizer(D, cfg.n_prior, cfg.n_categories)
+            if cfg.use_deformation:
+                self.deform_head = DeformationHead(D)
+        if cfg.variant == "serial":
+            self.prior_tokens_2 = PriorTokenizer(D, cfg.n_prior, cfg.n_categories)
+            self.fusion_2 = _Fusion(cfg)
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor | None]:
+        """Run the network.
+
+        Args:
+            batch: ``points`` ``(B, N, 3)`` camera frame (m); ``crop`` ``(B, 3, S, S)`` float in
+                [0, 1]; ``crop_index`` ``(B, N)`` int64 ``row * S + col``; ``prior``
+                ``(B, M, 3)`` NOCS (unused by ``noprior``); ``category_id`` ``(B,)`` int64.
+                Other keys are ignored.
+
+        Returns:
+            ``nocs`` ``(B, N, 3)``; ``reliability`` ``(B, N)`` in [0, 1]; ``model`` ``(B, M, 3)``
+            NOCS canonical instance (None for ``noprior``); ``rotation`` ``(B, 3, 3)`` NOCS to
+            camera; ``translation`` ``(B, 3)`` m, camera frame; ``size`` ``(B, 3)`` m.
+        """
+        cfg = self.cfg
+        for key in ("points", "crop", "crop_index", "category_id"):
+            if key not in batch:
+                raise InvalidInputError(f"batch lacks {key!r}; it has {sorted(batch)}")
+        points, crop = batch["points"], batch["crop"]
+        if points.ndim != 3 or points.shape[-1] != 3 or crop.ndim != 4 or crop.shape[1] != 3:
+            raise ShapeError(f"need points (B, N, 3) and crop (B, 3, S, S), got "
+                             f"{tuple(points.shape)} and {tuple(crop.shape)}")
+        xyz, centre, rho = normalize_points(points, cfg.radius_quantile)
+        t_obs = self.obs_tokens(xyz, crop, batch["crop_index"])
+        cid = batch["category_id"]
+
+        model: torch.Tensor | None = None
+        if cfg.variant == "noprior":
+            f_obs, _ = self.fusion(t_obs, xyz, None, None)
+        else:
+            if "prior" not in batch:
+                raise InvalidInputError(f"variant {cfg.variant!r} needs batch['prior']")
+            prior = batch["prior"]
+            f_obs, f_prior = self.fusion(t_obs, xyz, self.prior_tokens(prior, cid), prior)
+            model = prior + self.deform_head(f_prior) if cfg.use_deformation else prior
+            if cfg.variant == "serial":
+                ref = model.detach()
+                f_obs, _ = self.fusion_2(t_obs, xyz, self.prior_tokens_2(ref, cid), ref)
+
+        nocs, reliability = self.nocs_head(f_obs)
+        R, t_n, s_n = self.pose_head(nocs, xyz, f_obs)
+        return {
+            "nocs": nocs,
+            "reliability": reliability,
+            "model": model,
+            "rotation": R,
+            "translation": centre + rho.unsqueeze(-1) * t_n,
+            "size": rho.unsqueeze(-1) * s_n,
+        }

@@ -1,0 +1,91 @@
+"""From a :class:`~priorpose.train.config.RunConfig` to a model, a loss and datasets.
+
+The model, loss and data packages are imported lazily, so the config and checkpoint modules
+work without them.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from torch import nn
+from torch.utils.data import Dataset
+
+from priorpose.errors import ConfigError
+from priorpose.train.config import DataConfig, RunConfig, dataclass_from_dict
+
+__all__ = ["resolve_model_config", "build_model", "build_loss", "build_datasets"]
+
+
+def resolve_model_config(section: dict[str, Any]) -> Any:
+    """``{"preset": name, **overrides}`` -> a ``ModelConfig`` (ConfigError on unknown keys)."""
+    from priorpose.models.priorpose_net import ModelConfig, get_preset
+
+    section = dict(section)
+    preset = section.pop("preset", None)
+    base = get_preset(preset).to_dict() if preset is not None else {}
+    return ModelConfig.from_dict({**base, **section})
+
+
+def build_model(section: dict[str, Any]) -> tuple[nn.Module, dict[str, Any]]:
+    """The network of a config's ``model`` section and its resolved config dict.
+
+    The resolved dict (every ``ModelConfig`` field, no preset name) is what checkpoints store,
+    so ``PriorPoseNet(ModelConfig.from_dict(config["model"]))`` rebuilds the network.
+    """
+    from priorpose.models.priorpose_net import PriorPoseNet
+
+    cfg = resolve_model_config(section)
+    return PriorPoseNet(cfg), cfg.to_dict()
+
+
+def build_loss(section: dict[str, Any]) -> nn.Module:
+    """``PriorPoseLoss(LossConfig(**section))`` (ConfigError on unknown keys)."""
+    from priorpose.losses import LossConfig, PriorPoseLoss
+
+    return PriorPoseLoss(dataclass_from_dict(LossConfig, section, prefix="loss"))
+
+
+def build_datasets(data: DataConfig, model_cfg: Any, seed: int) -> tuple[Dataset, Dataset | None]:
+    """Training and validation :class:`~priorpose.data.samples.ObjectSampleDataset`.
+
+    ``n_points``/``crop_size`` default to the model's ``n_obs``/``crop_size``; prior points and
+    categories always follow the model (``n_prior`` is fixed by its embeddings).
+    """
+    from priorpose.data.samples import Augment, ObjectSampleDataset
+
+    if not data.train_roots:
+        raise ConfigError("data.train_roots is empty: give at least one dataset folder")
+    priors = None
+    if data.priors_dir:
+        from priorpose.core.prior import CategoryPrior
+
+        priors = CategoryPrior.load_all(data.priors_dir)
+    common = dict(
+        priors=priors,
+        categories=tuple(model_cfg.categories),
+        n_points=data.n_points or model_cfg.n_obs,
+        crop_size=data.crop_size or model_cfg.crop_size,
+        n_prior_points=model_cfg.n_prior,
+        seed=seed,
+    )
+    train = ObjectSampleDataset(data.train_roots, subset=data.train_subset or None,
+                                augment=Augment() if data.augment else None, **common)
+    if len(train) == 0:
+        raise ConfigError(
+            f"no training samples in {data.train_roots} (subset {data.train_subset!r}); "
+            f"skipped: {dict(train.skipped)}"
+        )
+    val = None
+    if data.val_roots:
+        val = ObjectSampleDataset(data.val_roots, subset=data.val_subset or None, augment=None,
+                                  **common)
+    return train, val
+
+
+def describe(config: RunConfig) -> str:
+    """One line naming the config, preset, variant and fusion (for logs)."""
+    m = config.model
+    return (f"{config.name}: preset={m.get('preset')} variant={m.get('variant', 'joint')} "
+            f"fusion={m.get('fusion', 'seeded')} steps={config.train.steps} "
+            f"batch={config.train.batch_size}")

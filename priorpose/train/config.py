@@ -1,0 +1,294 @@
+"""Training configuration: four sections (data, model, loss, train) read from YAML.
+
+A config file looks like ``priorpose/configs/train/cpu-small.yaml``::
+
+    data:  {train_roots: [data/synthnocs/train], val_roots: [data/synthnocs/val]}
+    model: {preset: cpu-small, variant: joint}   # preset name plus ModelConfig overrides
+    loss:  {}                                    # LossConfig fields
+    train: {steps: 2000, batch_size: 16, lr: 1.0e-3, checkpoint_every: 200, seed: 0}
+
+Unknown keys raise :class:`~priorpose.errors.ConfigError` naming the key and the valid keys.
+The ``model`` and ``loss`` sections are validated by the model and loss owners' dataclasses
+when the model is built; ``data`` and ``train`` are validated here. ``--set key.sub=value``
+overrides (:func:`apply_overrides`) parse the value as YAML, so ``train.lr=3e-4`` is a float
+and ``data.augment=false`` a bool.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from priorpose.errors import ConfigError, UnknownNameError
+
+__all__ = [
+    "DataConfig",
+    "TrainConfig",
+    "RunConfig",
+    "dataclass_from_dict",
+    "apply_overrides",
+    "list_train_configs",
+    "load_run_config",
+]
+
+SECTIONS = ("data", "model", "loss", "train")
+
+
+@dataclass
+class DataConfig:
+    """Where the training samples come from and how they are made.
+
+    Attributes:
+        train_roots: NOCS-format dataset folders used for training (``priorpose synth`` output).
+        val_roots: folders used for validation; empty disables validation.
+        train_subset, val_subset: keep frames whose subset starts with this (``""``: all), as
+            :func:`priorpose.data.nocs_format.list_frames` (e.g. ``"CAMERA/train"``).
+        n_points: observed points per object (N); None takes the model config's ``n_obs``.
+        crop_size: side of the RGB crop (S, pixels); None takes the model's ``crop_size``.
+        augment: random augmentation of training samples (off for validation).
+        num_workers: DataLoader worker processes.
+        max_val_samples: validation samples used per validation (0 = all).
+        priors_dir: folder of category priors (``.npz``); None uses the shipped defaults.
+    """
+
+    train_roots: list[str] = field(default_factory=lambda: ["data/synthnocs/train"])
+    val_roots: list[str] = field(default_factory=list)
+    train_subset: str = ""
+    val_subset: str = ""
+    n_points: int | None = None
+    crop_size: int | None = None
+    augment: bool = True
+    num_workers: int = 0
+    max_val_samples: int = 256
+    priors_dir: str | None = None
+
+
+@dataclass
+class TrainConfig:
+    """The optimisation loop.
+
+    Attributes:
+        steps: optimizer steps in the whole run (the schedule's length).
+        batch_size: samples per step *per process* (the global batch is ``batch_size * world``).
+        lr: peak learning rate of AdamW.
+        weight_decay: AdamW decoupled weight decay (not applied to biases and norm weights).
+        betas: AdamW betas.
+        warmup_steps: linear warm-up from 0 to ``lr``.
+        min_lr_ratio: the cosine ends at ``lr * min_lr_ratio``.
+        grad_clip: max global gradient norm (0 disables clipping).
+        amp: ``"off"``, ``"bf16"`` or ``"fp16"``; used on CUDA only (CPU always runs fp32).
+        seed: seeds data order, augmentation and initialisation.
+        deterministic: ``torch.use_deterministic_algorithms`` (CPU runs are deterministic anyway).
+        checkpoint_every: steps between checkpoints (``last``).
+        keep_every: steps between checkpoints that are kept for good (0 keeps only recent ones).
+        keep_last: how many recent checkpoints to keep besides the kept-for-good ones.
+        log_every: steps between CSV log rows.
+        val_every: steps between validations (0 disables).
+        eval_map: also compute NOCS mAP during validation (needs ``priorpose.eval``).
+        progress: show a tqdm progress bar (rank 0 only).
+        find_unused_parameters: DDP option; needed when a loss toggle leaves a head unused.
+    """
+
+    steps: int = 1000
+    batch_size: int = 8
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    warmup_steps: int = 100
+    min_lr_ratio: float = 0.01
+    grad_clip: float = 1.0
+    amp: str = "bf16"
+    seed: int = 0
+    deterministic: bool = False
+    checkpoint_every: int = 500
+    keep_every: int = 0
+    keep_last: int = 2
+    log_every: int = 10
+    val_every: int = 0
+    eval_map: bool = False
+    progress: bool = True
+    find_unused_parameters: bool = True
+
+    def __post_init__(self) -> None:
+        if self.amp not in ("off", "bf16", "fp16"):
+            raise ConfigError(
+                f"train.amp {self.amp!r} is not valid. Valid: ['off', 'bf16', 'fp16']"
+            )
+        for name in ("steps", "batch_size", "checkpoint_every", "log_every"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)!r}")
+        self.betas = tuple(float(b) for b in self.betas)  # YAML gives a list
+
+
+@dataclass
+class RunConfig:
+    """A whole training run: the four sections. ``model`` and ``loss`` stay plain dicts here.
+
+    Attributes:
+        data: the data section.
+        model: ``{"preset": name, **ModelConfig overrides}``.
+        loss: LossConfig fields.
+        train: the optimisation section.
+        name: the config's name (file stem), for run folders and logs.
+    """
+
+    data: DataConfig = field(default_factory=DataConfig)
+    model: dict[str, Any] = field(default_factory=lambda: {"preset": "cpu-small"})
+    loss: dict[str, Any] = field(default_factory=dict)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    name: str = "custom"
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], name: str = "custom") -> RunConfig:
+        """Validate a nested dict (as read from YAML). Unknown keys raise ConfigError."""
+        if not isinstance(d, dict):
+            raise ConfigError(f"a training config must be a mapping, got {type(d).__name__}")
+        unknown = sorted(set(d) - set(SECTIONS) - {"name"})
+        if unknown:
+            raise ConfigError(f"unknown config section(s) {unknown}. Valid: {list(SECTIONS)}")
+        for key in ("model", "loss"):
+            if not isinstance(d.get(key, {}), dict):
+                raise ConfigError(f"config section {key!r} must be a mapping")
+        model = copy.deepcopy(d.get("model") or {"preset": "cpu-small"})
+        return cls(
+            data=dataclass_from_dict(DataConfig, d.get("data") or {}, prefix="data"),
+            model=model,
+            loss=copy.deepcopy(d.get("loss") or {}),
+            train=dataclass_from_dict(TrainConfig, d.get("train") or {}, prefix="train"),
+            name=str(d.get("name", name)),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able nested dict; ``RunConfig.from_dict(c.to_dict())`` gives ``c`` back."""
+        return json.loads(json.dumps({
+            "name": self.name,
+            "data": dataclasses.asdict(self.data),
+            "model": self.model,
+            "loss": self.loss,
+            "train": dataclasses.asdict(self.train),
+        }))
+
+
+def dataclass_from_dict(cls: type, d: dict[str, Any], prefix: str = "") -> Any:
+    """Build dataclass ``cls`` from ``d``; unknown keys raise ConfigError listing valid keys.
+
+    A ``cls.from_dict`` (the model and loss owners' convention) is used when present.
+    """
+    if not isinstance(d, dict):
+        raise ConfigError(f"config section {prefix or cls.__name__!r} must be a mapping")
+    if hasattr(cls, "from_dict") and cls not in (DataConfig, TrainConfig):
+        return cls.from_dict(d)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - set(fields))
+    if unknown:
+        where = f"{prefix}." if prefix else ""
+        raise ConfigError(
+            f"unknown key(s) {[where + k for k in unknown]} in {cls.__name__}. "
+            f"Valid keys: {sorted(fields)}"
+        )
+    kwargs = {k: _coerce(f"{prefix}.{k}" if prefix else k, str(fields[k].type), v)
+              for k, v in d.items()}
+    try:
+        return cls(**kwargs)
+    except TypeError as e:
+        raise ConfigError(f"invalid {prefix or cls.__name__} config: {e}") from None
+
+
+def _coerce(key: str, type_name: str, value: Any) -> Any:
+    """Check/convert a scalar to its field's type (YAML reads ``3e-4`` as a string)."""
+    base = type_name.replace(" | None", "").strip()
+    if value is None and "None" in type_name:
+        return None
+    try:
+        if base == "float" and not isinstance(value, bool):
+            return float(value)
+        if base == "int" and not isinstance(value, bool) and float(value) == int(float(value)):
+            return int(float(value))
+    except (TypeError, ValueError):
+        pass
+    else:
+        if base not in ("float", "int"):
+            if base == "bool" and not isinstance(value, bool):
+                raise ConfigError(f"{key} must be true or false, got {value!r}")
+            if base == "str" and not isinstance(value, str):
+                raise ConfigError(f"{key} must be a string, got {value!r}")
+            if base.startswith("list") and not isinstance(value, list):
+                raise ConfigError(f"{key} must be a list, got {value!r}")
+            return value
+    raise ConfigError(f"{key} must be {'a number' if base == 'float' else 'an integer'}, "
+                      f"got {value!r}")
+
+
+def apply_overrides(d: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``key.sub=value`` overrides to a nested dict (a copy is returned).
+
+    The value is parsed as YAML (``1e-3`` float, ``false`` bool, ``[a, b]`` list).
+    Keys are checked later by :meth:`RunConfig.from_dict`, so a typo still raises ConfigError.
+
+    >>> apply_overrides({"train": {"lr": 1.0}}, ["train.lr=0.5", "model.variant=serial"])
+    {'train': {'lr': 0.5}, 'model': {'variant': 'serial'}}
+    """
+    out = copy.deepcopy(d)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} must look like key.sub=value")
+        key, raw = item.split("=", 1)
+        parts = [p for p in key.strip().split(".") if p]
+        if not parts:
+            raise ConfigError(f"override {item!r} has an empty key")
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError as e:
+            raise ConfigError(f"override {item!r}: value is not valid YAML ({e})") from None
+        node = out
+        for p in parts[:-1]:
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"override {item!r}: {p!r} is not a section")
+            node = nxt
+        node[parts[-1]] = value
+    return out
+
+
+def _config_dir():
+    return resources.files("priorpose") / "configs" / "train"
+
+
+def list_train_configs() -> list[str]:
+    """Names of the training configs shipped with the package (``paper``, ``cpu-small``, ...)."""
+    return sorted(p.name[:-5] for p in _config_dir().iterdir() if p.name.endswith(".yaml"))
+
+
+def load_run_config(name_or_path: str | Path, overrides: list[str] | None = None) -> RunConfig:
+    """Read a training config by packaged name (``cpu-small``) or path, then apply overrides.
+
+    A path like ``configs/cpu-small.yaml`` that does not exist on disk is looked up by its stem
+    among the packaged configs.
+
+    Raises:
+        UnknownNameError: neither a file nor a packaged config (the message lists them).
+        ConfigError: malformed YAML, unknown keys, bad values.
+    """
+    path = Path(name_or_path)
+    if path.is_file():
+        text, name = path.read_text(), path.stem
+    else:
+        stem = path.name[:-5] if path.name.endswith(".yaml") else path.name
+        candidate = _config_dir() / f"{stem}.yaml"
+        if not candidate.is_file():
+            raise UnknownNameError("training config", str(name_or_path), list_train_configs())
+        text, name = candidate.read_text(), stem
+    try:
+        raw = yaml.safe_load(text) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"training config {name_or_path}: invalid YAML ({e})") from None
+    if overrides:
+        raw = apply_overrides(raw, overrides)
+    return RunConfig.from_dict(raw, name=name)

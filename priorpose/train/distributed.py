@@ -1,0 +1,103 @@
+"""Data-parallel helpers: the process group from torchrun's environment, seeded sharding.
+
+``torchrun --nproc_per_node G [--nnodes K --node_rank i --rdzv_endpoint host:port] -m
+priorpose.cli train ...`` sets ``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``; :func:`init_distributed`
+joins the group (NCCL on CUDA, gloo on CPU). Without those variables training runs in one
+process and nothing is initialised.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+__all__ = ["DistInfo", "init_distributed", "SeededShardSampler", "mix_seed"]
+
+
+@dataclass(frozen=True)
+class DistInfo:
+    """This process's place in the data-parallel group.
+
+    Attributes:
+        rank: global rank (0 writes checkpoints and logs).
+        world_size: number of processes.
+        local_rank: rank on this node (picks the GPU).
+        initialized: whether a process group was set up (by us or by the caller).
+    """
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+    initialized: bool = False
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device: str = "cpu") -> DistInfo:
+    """Join the process group described by torchrun's environment variables, if any.
+
+    Args:
+        device: ``"cpu"`` (gloo) or ``"cuda"`` (NCCL; also selects ``cuda:LOCAL_RANK``).
+    """
+    if dist.is_available() and dist.is_initialized():
+        return DistInfo(dist.get_rank(), dist.get_world_size(),
+                        int(os.environ.get("LOCAL_RANK", 0)), True)
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return DistInfo()
+    rank, local = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", 0))
+    if device.startswith("cuda"):
+        torch.cuda.set_device(local)
+        dist.init_process_group("nccl")
+    else:
+        dist.init_process_group("gloo")
+    return DistInfo(rank, world, local, True)
+
+
+def mix_seed(*parts: int) -> int:
+    """A 63-bit seed that depends on every part (``numpy.random.SeedSequence`` mixing)."""
+    state = np.random.SeedSequence([int(p) & 0xFFFFFFFF for p in parts]).generate_state(2)
+    return int((int(state[0]) << 31) ^ int(state[1])) & 0x7FFF_FFFF_FFFF_FFFF
+
+
+class SeededShardSampler:
+    """Batches of a dataset for one rank, a pure function of ``(seed, epoch)``.
+
+    Each epoch is a permutation seeded by ``(seed, epoch)``, padded by wrapping around to a
+    multiple of ``world_size * batch_size`` and dealt round-robin to ranks (as
+    ``DistributedSampler``), then cut into batches (the last partial global batch is dropped
+    only when the dataset is smaller than one global batch, in which case it repeats). Because
+    the order depends only on ``(seed, epoch)``, global step ``k`` always sees the same samples,
+    which is what makes resuming exact.
+
+    Args:
+        n: dataset length.
+        batch_size: samples per batch on each rank.
+        seed: the run's seed.
+        rank, world_size: the data-parallel group.
+    """
+
+    def __init__(self, n: int, batch_size: int, seed: int, rank: int = 0, world_size: int = 1):
+        if n < 1:
+            raise ValueError("cannot sample batches from an empty dataset")
+        self.n, self.batch_size, self.seed = n, batch_size, seed
+        self.rank, self.world_size = rank, world_size
+        per_rank = -(-n // world_size)
+        self.batches_per_epoch = max(1, per_rank // batch_size)
+
+    def batches(self, epoch: int) -> list[list[int]]:
+        """The ``batches_per_epoch`` index lists of this rank in ``epoch``."""
+        g = torch.Generator().manual_seed(mix_seed(self.seed, epoch))
+        perm = torch.randperm(self.n, generator=g)
+        total = self.batches_per_epoch * self.batch_size * self.world_size
+        reps = -(-total // self.n)
+        idx = perm.repeat(reps)[:total]
+        mine = idx[self.rank::self.world_size].tolist()
+        b = self.batch_size
+        return [mine[i * b:(i + 1) * b] for i in range(self.batches_per_epoch)]

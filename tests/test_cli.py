@@ -1,0 +1,62 @@
+"""The command line, end to end, on data the tests render."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from priorpose.cli import main
+
+
+def test_backends_lists_builtins_and_plugin(capsys):
+    assert main(["backends"]) == 0
+    out = capsys.readouterr().out
+    assert "tabletop" in out and "geometric" in out
+
+
+def test_no_command_prints_help(capsys):
+    assert main([]) == 2
+    assert "COMMAND" in capsys.readouterr().out
+
+
+def test_predict_from_files(tmp_path, capsys):
+    from priorpose.synth import render_scene, sample_scene
+
+    r = render_scene(sample_scene(3, split="test", n_objects=2, n_distractors=0))
+    Image.fromarray(r.frame.color).save(tmp_path / "c.png")
+    Image.fromarray(np.round(r.frame.depth * 1000).astype(np.uint16)).save(tmp_path / "d.png")
+    r.frame.intrinsics.save(tmp_path / "K.json")
+    objs = [o for o in r.objects if not o.is_distractor and o.n_pixels > 100]
+    labels = np.zeros(r.instance_mask.shape, np.uint8)
+    for k, o in enumerate(objs, start=1):
+        labels[r.instance_mask == o.instance_id] = k
+    Image.fromarray(labels).save(tmp_path / "m.png")
+    cats = ",".join(o.category for o in objs)
+    rc = main(["predict", "--color", str(tmp_path / "c.png"), "--depth", str(tmp_path / "d.png"),
+               "--intrinsics", str(tmp_path / "K.json"), "--masks", str(tmp_path / "m.png"),
+               "--categories", cats, "--out", str(tmp_path / "out")])
+    assert rc == 0
+    poses = json.loads((tmp_path / "out" / "poses.json").read_text())
+    assert [p["category"] for p in poses] == [o.category for o in objs]
+    for p, o in zip(poses, objs):
+        assert p["status"] == "ok"
+        assert np.linalg.norm(np.array(p["translation_m"]) - o.translation) < 0.05
+    assert (tmp_path / "out" / "overlay.png").is_file()
+
+
+def test_predict_reports_bad_input(tmp_path, capsys):
+    rc = main(["predict", "--color", str(tmp_path / "nope.png"), "--depth", "x.png",
+               "--intrinsics", "camera25"])
+    assert rc == 1
+    assert "not found" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_demo_end_to_end(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--seed", "7"]) == 0
+    out = capsys.readouterr().out
+    assert "rot err" in out and "gt-masks" in out
+    for name in ("overlay.png", "shapes.png"):
+        img = np.asarray(Image.open(tmp_path / name))
+        assert img.shape == (480, 640, 3) and img.std() > 5

@@ -1,0 +1,104 @@
+import numpy as np
+import pytest
+import torch
+from test_data_helpers import patch_scene
+
+from priorpose.core.prior import NOCS_CATEGORIES, CategoryPrior, default_symmetry
+from priorpose.data import nocs_format as nf
+from priorpose.data.samples import Augment, ObjectSampleDataset, canonicalize_symmetric_rotation
+from priorpose.geometry.rotations import random_rotation
+
+
+def _priors():
+    rng = np.random.default_rng(0)
+    return {c: CategoryPrior(c, rng.uniform(-0.3, 0.3, (256, 3)), default_symmetry(c))
+            for c in NOCS_CATEGORIES}
+
+
+@pytest.fixture()
+def root(tmp_path):
+    for i in range(2):
+        nf.write_frame(tmp_path / "train", f"00000/{i:04d}", patch_scene(seed=i))
+    return tmp_path
+
+
+def _reconstruct(item):
+    R, t, s = item["rotation"].double(), item["translation"].double(), item["scale"].double()
+    return s * item["nocs"].double() @ R.T + t
+
+
+def test_items_follow_the_contract(root):
+    ds = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32,
+                             n_prior_points=128, min_points=16)
+    assert len(ds) == 4 and sum(ds.skipped.values()) == 0
+    batch = torch.utils.data.default_collate([ds[0], ds[1]])
+    shapes = {k: tuple(v.shape) for k, v in batch.items()}
+    assert shapes == {
+        "points": (2, 64, 3), "crop": (2, 3, 32, 32), "crop_index": (2, 64),
+        "category_id": (2,), "prior": (2, 128, 3), "rotation": (2, 3, 3),
+        "translation": (2, 3), "size": (2, 3), "scale": (2,), "nocs": (2, 64, 3),
+        "model": (2, 1024, 3), "handle_visible": (2,), "sym": (2,)}
+    assert batch["crop"].dtype == torch.float32 and batch["crop"].max() <= 1
+    assert batch["crop_index"].dtype == torch.int64 and batch["crop_index"].max() < 32 * 32
+    assert batch["handle_visible"].dtype == torch.bool
+    cats = [NOCS_CATEGORIES[int(c)] for c in batch["category_id"]]
+    assert cats == ["mug", "bowl"] and batch["sym"].tolist() == [0, 1]
+    # deterministic without augmentation
+    torch.testing.assert_close(ds[1]["points"], ds[1]["points"])
+    for i in range(len(ds)):
+        it = ds[i]
+        torch.testing.assert_close(_reconstruct(it), it["points"].double(), atol=1e-5, rtol=0)
+        np.testing.assert_allclose(it["scale"], np.linalg.norm(it["size"]), rtol=1e-5)
+
+
+def test_nocs_labels_agree_with_the_coord_map(root):
+    ds = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32, min_points=16,
+                             canonicalize_symmetric=False)
+    it = ds[0]
+    fr = nf.read_frame(ds.items[0].ref)
+    uv = np.rint(fr.frame.intrinsics.project(it["points"].numpy())).astype(int)
+    coord = fr.nocs_map[uv[:, 1], uv[:, 0]]
+    assert np.abs(coord - it["nocs"].numpy()).max() < 1.5 / 255 + 1e-4
+
+
+def test_augmentation_keeps_labels_consistent(root):
+    aug = Augment()
+    ds = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32, min_points=16,
+                             augment=aug)
+    plain = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32,
+                                min_points=16)
+    torch.manual_seed(0)
+    for i in range(len(ds)):
+        it, ref = ds[i], plain[i]
+        err = (_reconstruct(it) - it["points"].double()).abs().max()
+        assert err <= aug.jitter_clip + 1e-5
+        assert not torch.allclose(it["rotation"], ref["rotation"], atol=1e-3)
+        k = it["size"] / ref["size"]
+        assert torch.all((k >= 0.8 - 1e-5) & (k <= 1.2 + 1e-5))
+        assert (it["translation"] - ref["translation"]).abs().max() <= 0.02 + 1e-5
+        # the model is stretched like the observation: still NOCS-normalized (box diagonal 1)
+        if not it["sym"]:  # (a canonicalizing y rotation changes the axis-aligned box)
+            assert 0.99 < float(torch.linalg.norm(it["model"].amax(0) - it["model"].amin(0))) < 1.01
+        assert it["crop"].min() >= 0 and it["crop"].max() <= 1
+
+
+def test_symmetric_labels_are_canonical(root):
+    ds = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32, min_points=16,
+                             augment=Augment())
+    for i in range(len(ds)):
+        it = ds[i]
+        v = -it["rotation"].double().T @ it["translation"].double()
+        if it["sym"]:
+            assert abs(float(v[0])) < 1e-5 and float(v[2]) > 0
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        R, t = random_rotation(rng), rng.normal(size=3)
+        R_y = canonicalize_symmetric_rotation(R, t)
+        np.testing.assert_allclose((R @ R_y)[:, 1], R[:, 1], atol=1e-12)  # y axis kept
+        v = -(R @ R_y).T @ t
+        assert abs(v[0]) < 1e-9 and v[2] > 0
+
+
+def test_small_objects_are_skipped_with_a_count(root):
+    ds = ObjectSampleDataset(root, priors=_priors(), min_points=10**6)
+    assert len(ds) == 0 and ds.skipped["fewer than 1000000 points"] == 4

@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("priorpose.backends.base")
+
+from priorpose.backends.base import Backend, ObservationBatch  # noqa: E402
+from priorpose.backends.neural import NeuralBackend, register_neural_backends  # noqa: E402
+from priorpose.core import CategoryPrior, Detection, PoseStatus  # noqa: E402
+from priorpose.errors import CheckpointError  # noqa: E402
+from priorpose.models import PriorPoseNet  # noqa: E402
+from priorpose.observation import ObjectObservation  # noqa: E402
+from tests.test_model_helpers import TINY, make_batch  # noqa: E402
+
+
+class _Reg:
+    def __init__(self):
+        self.items = {}
+
+    def register(self, name, factory, description=""):
+        self.items[name] = factory
+
+
+def _batch(categories):
+    inputs, _ = make_batch(B=len(categories))
+    S = TINY.crop_size
+    obs = [ObjectObservation(points=inputs["points"][i].numpy(), pixels=np.zeros((64, 2), np.int64),
+                             crop=(inputs["crop"][i].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
+                             crop_index=inputs["crop_index"][i].numpy(), window=np.array([0, 0, S, S]),
+                             n_valid=64) for i in range(len(categories))]
+    priors = [CategoryPrior(c, inputs["prior"][0].numpy()) for c in categories]
+    dets = [Detection(mask=np.ones((8, 8), bool), category=c, score=0.8) for c in categories]
+    return ObservationBatch(None, dets, obs, list(categories), priors)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("variant", ["joint", "noprior"])
+def test_backend_estimates_with_extras(variant):
+    torch.manual_seed(0)
+    backend = NeuralBackend(PriorPoseNet(TINY.replace(variant=variant)), batch_size=1)
+    assert isinstance(backend, Backend)
+    poses = backend.estimate(_batch(["mug", "spoon", "bowl"]))
+    assert [p.status for p in poses] == [PoseStatus.OK, PoseStatus.UNKNOWN_CATEGORY, PoseStatus.OK]
+    p = poses[0]
+    assert p.extras["nocs"].shape == (64, 3) and p.extras["reliability"].shape == (64,)
+    assert ("model_points" in p.extras) == (variant != "noprior")
+    u = p.extras["umeyama_pose"]
+    assert np.asarray(u["rotation"]).shape == (3, 3) and len(u["translation"]) == 3
+    assert p.score == pytest.approx(0.8)
+
+
+def test_registration_and_checkpoint_requirement():
+    reg = _Reg()
+    register_neural_backends(reg)
+    assert set(reg.items) == {"priorpose", "priorpose-serial", "priorpose-noprior"}
+
+    class Ctx:
+        checkpoint = None
+        device = "cpu"
+        seed = 0
+
+    with pytest.raises(CheckpointError, match="checkpoint"):
+        reg.items["priorpose"](Ctx())
+    b = reg.items["priorpose-serial"](Ctx(), random_init=True)
+    assert b.net.cfg.variant == "serial"
+
+
+def test_backend_loads_a_saved_checkpoint(tmp_path):
+    ckpt = pytest.importorskip("priorpose.train.checkpoint")
+    torch.manual_seed(0)
+    net = PriorPoseNet(TINY).eval()
+    path = ckpt.save_weights(tmp_path / "m.safetensors", net.state_dict(),
+                             {"model": TINY.to_dict()})
+    reg = _Reg()
+    register_neural_backends(reg)
+
+    class Ctx:
+        checkpoint = path
+        device = "cpu"
+        seed = 0
+
+    backend = reg.items["priorpose"](Ctx())
+    batch = _batch(["mug"])
+    a = backend.estimate(batch)[0]
+    b = NeuralBackend(net).estimate(batch)[0]
+    np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-6)
+    with pytest.raises(CheckpointError, match="priorpose"):
+        reg.items["priorpose-noprior"](Ctx())

@@ -1,0 +1,188 @@
+"""The ICP refiner: recovers small perturbations, refuses bad ones, never raises."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from priorpose.backends.base import ObservationBatch
+from priorpose.core import CameraIntrinsics, CategoryPrior, Detection, ObjectPose, RGBDFrame
+from priorpose.core.pose import PoseStatus
+from priorpose.core.prior import default_symmetry
+from priorpose.geometry import geodesic_angle_deg, rotation_about_axis, y_axis_angle_deg
+from priorpose.observation import ObjectObservation
+from priorpose.plugin import BuildContext, Registry
+from priorpose.refine import IcpRefiner, IcpRefinerConfig, closest_rotation_about_y
+from priorpose.refine.plugin import build_icp_refiner, priorpose_register_refiners
+from priorpose.synth.meshes import generate_instance
+
+INTR = CameraIntrinsics(300.0, 300.0, 31.5, 23.5, 64, 48)
+
+
+def tabletop_rotation(yaw_rad: float, elevation_deg: float = 35.0) -> np.ndarray:
+    """R (NOCS -> camera) of an upright object seen from ``elevation_deg`` above the table."""
+    e = np.radians(elevation_deg)
+    up = np.array([0.0, -np.cos(e), -np.sin(e)])  # world up in the OpenCV camera frame
+    x = np.array([1.0, 0.0, 0.0])
+    base = np.stack([x, up, np.cross(x, up)], 1)
+    return base @ rotation_about_axis("y", yaw_rad)
+
+
+def visible_points(category: str, seed: int, R: np.ndarray, t: np.ndarray, scale: float,
+                   n: int = 1024, noise_m: float = 0.001) -> tuple[np.ndarray, np.ndarray]:
+    """``(n, 3)`` camera-facing surface points of a posed instance, and its ``(P, 3)`` NOCS points."""
+    rng = np.random.default_rng(seed)
+    mesh = generate_instance(category, seed).mesh
+    nocs = np.asarray(mesh.sample(20000, seed=seed))
+    cam = scale * nocs @ R.T + t
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cam))
+    _, keep = pcd.hidden_point_removal(np.zeros(3), 1000.0 * float(np.linalg.norm(t)))
+    vis = cam[np.asarray(keep)]
+    vis = vis[rng.choice(len(vis), n, replace=len(vis) < n)]
+    model = nocs[rng.choice(len(nocs), 2048, replace=False)]
+    return vis + rng.normal(0, noise_m, vis.shape), model
+
+
+def make_batch(points: np.ndarray, category: str, prior_points: np.ndarray) -> ObservationBatch:
+    frame = RGBDFrame(np.zeros((48, 64, 3), np.uint8), np.zeros((48, 64), np.float32), INTR)
+    n = len(points)
+    obs = ObjectObservation(points.astype(np.float32), np.zeros((n, 2), np.int64),
+                            np.zeros((8, 8, 3), np.uint8), np.zeros(n, np.int64),
+                            np.array([0, 0, 8, 8]), n)
+    prior = CategoryPrior(category, prior_points, default_symmetry(category))
+    det = Detection(np.ones((48, 64), bool), category)
+    return ObservationBatch(frame, [det], [obs], [category], [prior])
+
+
+def scene(category: str = "mug", seed: int = 1, yaw: float = -0.6):
+    R = tabletop_rotation(yaw)
+    t = np.array([0.03, 0.04, 0.6])
+    extents = generate_instance(category, seed).mesh.extents
+    scale = 0.2
+    size = scale * extents / np.linalg.norm(extents)
+    pts, model = visible_points(category, seed, R, t, scale)
+    gt = ObjectPose(category, R, t, size, extras={"model_points": model})
+    return gt, pts, model
+
+
+def perturbed(gt: ObjectPose, deg: float = 8.0, dt: float = 0.015, ds: float = 1.1) -> ObjectPose:
+    dR = rotation_about_axis(np.array([0.3, 1.0, 0.5]), np.radians(deg))
+    direction = np.array([1.0, -0.5, 0.7]) / np.linalg.norm([1.0, -0.5, 0.7])
+    return gt.replace(rotation=dR @ gt.rotation, translation=gt.translation + dt * direction,
+                      size=gt.size * ds)
+
+
+@pytest.mark.parametrize("method", ["both", "point_to_point"])
+def test_small_perturbation_is_recovered(method):
+    gt, pts, model = scene("mug")
+    init = perturbed(gt)
+    [out] = IcpRefiner(IcpRefinerConfig(method=method)).refine(
+        make_batch(pts, "mug", model), [init])
+    info = out.extras["refine"]
+    assert info["accepted"], info
+    assert geodesic_angle_deg(out.rotation, gt.rotation) < 2.0
+    assert np.linalg.norm(out.translation - gt.translation) < 0.003
+    assert abs(out.scale / gt.scale - 1) < 0.03
+    assert info["ms"] > 0
+    assert out.extras["model_points"] is model  # other extras are kept
+
+
+def test_prior_fallback_scales_to_size():
+    """Without model_points the prior is stretched to the pose's size (here the exact shape)."""
+    gt, pts, model = scene("mug")
+    init = perturbed(gt, deg=5, dt=0.01, ds=1.05)
+    init = init.replace(extras={})
+    [out] = IcpRefiner().refine(make_batch(pts, "mug", model), [init])
+    assert out.extras["refine"]["accepted"], out.extras["refine"]
+    assert geodesic_angle_deg(out.rotation, gt.rotation) < 2.0
+    assert np.linalg.norm(out.translation - gt.translation) < 0.003
+
+
+@pytest.mark.parametrize("axis", ["x", "y", "z"])
+def test_wildly_wrong_pose_is_rejected(axis):
+    gt, pts, model = scene("mug")
+    init = gt.replace(rotation=rotation_about_axis(axis, np.pi / 2) @ gt.rotation)
+    [out] = IcpRefiner().refine(make_batch(pts, "mug", model), [init])
+    assert not out.extras["refine"]["accepted"]
+    assert out.extras["refine"]["reason"]
+    assert np.array_equal(out.rotation, init.rotation)
+    assert np.array_equal(out.translation, init.translation)
+    assert np.array_equal(out.size, init.size)
+
+
+def test_exact_pose_is_kept_unchanged():
+    """Nothing to gain: the input pose is returned (no drift from re-registering)."""
+    gt, pts, model = scene("mug")
+    [out] = IcpRefiner().refine(make_batch(pts, "mug", model), [gt])
+    if not out.extras["refine"]["accepted"]:
+        assert np.array_equal(out.rotation, gt.rotation)
+    assert geodesic_angle_deg(out.rotation, gt.rotation) < 1.0
+
+
+def test_symmetric_category_keeps_rotation_about_y_closest_to_input():
+    gt, pts, model = scene("can", seed=2)
+    init = perturbed(gt, deg=6, dt=0.01, ds=1.0)
+    [out] = IcpRefiner().refine(make_batch(pts, "can", model), [init])
+    assert out.extras["refine"]["accepted"], out.extras["refine"]
+    assert y_axis_angle_deg(out.rotation, gt.rotation) < 2.0
+    # the representative about y is the one nearest the input rotation
+    best = closest_rotation_about_y(out.rotation, init.rotation)
+    assert np.allclose(best, out.rotation, atol=1e-6)
+
+
+def test_closest_rotation_about_y_is_the_minimiser():
+    R = tabletop_rotation(0.3) @ rotation_about_axis("x", 0.2)
+    ref = tabletop_rotation(2.0)
+    best = closest_rotation_about_y(R, ref)
+    assert np.allclose(best[:, 1], R[:, 1])
+    angles = [geodesic_angle_deg(ref, R @ rotation_about_axis("y", a))
+              for a in np.linspace(0, 2 * np.pi, 721)]
+    assert geodesic_angle_deg(ref, best) <= min(angles) + 1e-6
+
+
+@pytest.mark.parametrize("case", ["five_points", "nan_points", "flat_patch", "failed_pose"])
+def test_degenerate_inputs_return_the_input_pose(case):
+    gt, pts, model = scene("mug")
+    init = perturbed(gt)
+    rng = np.random.default_rng(0)
+    if case == "five_points":
+        pts = pts[:5]
+    elif case == "nan_points":
+        pts = pts.copy()
+        pts[: len(pts) - 10] = np.nan
+    elif case == "flat_patch":
+        uv = rng.uniform(-0.05, 0.05, (500, 2))
+        pts = np.c_[uv, np.full(500, 0.6)]
+    elif case == "failed_pose":
+        init = ObjectPose.failure("mug", PoseStatus.BACKEND_FAILED, "no pose")
+    [out] = IcpRefiner().refine(make_batch(pts, "mug", model), [init])
+    info = out.extras["refine"]
+    assert info["accepted"] is False and info["reason"]
+    assert out.status is init.status
+    assert np.array_equal(out.rotation, init.rotation)
+    assert np.array_equal(out.translation, init.translation)
+    assert np.array_equal(out.size, init.size)
+
+
+def test_registered_through_the_hook_and_params_checked():
+    reg = Registry("refiner")
+    priorpose_register_refiners(registry=reg)
+    assert "icp" in reg
+    refiner = reg.build("icp", {"method": "point_to_plane", "robust_kernel": "huber"},
+                        BuildContext())
+    assert isinstance(refiner, IcpRefiner) and refiner.config.method == "point_to_plane"
+    from priorpose.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="Valid"):
+        reg.build("icp", {"metod": "both"}, BuildContext())
+    with pytest.raises(ConfigError, match="point_to_plane"):
+        reg.build("icp", {"method": "plane"}, BuildContext())
+
+
+def test_factory_parameters_match_the_config():
+    import dataclasses
+    import inspect
+
+    names = list(inspect.signature(build_icp_refiner).parameters)[1:]
+    assert names == [f.name for f in dataclasses.fields(IcpRefinerConfig)]

@@ -1,0 +1,47 @@
+"""Training configs: packaged files load, unknown keys are named, --set overrides apply."""
+
+from __future__ import annotations
+
+import pytest
+
+from priorpose.errors import ConfigError, UnknownNameError
+from priorpose.train import apply_overrides, list_train_configs, load_run_config
+
+
+def test_all_variants_are_shipped_for_paper_and_cpu_small():
+    names = set(list_train_configs())
+    for size in ("paper", "cpu-small"):
+        for suffix in ("", "-serial", "-noprior"):
+            assert f"{size}{suffix}" in names
+
+
+@pytest.mark.parametrize("name", list_train_configs())
+def test_packaged_configs_resolve_to_model_configs(name):
+    pytest.importorskip("priorpose.models.priorpose_net")
+    from priorpose.train.build import resolve_model_config
+
+    cfg = load_run_config(name)
+    m = resolve_model_config(cfg.model)
+    assert m.variant == {"serial": "serial", "noprior": "noprior"}.get(name.split("-")[-1],
+                                                                        "joint")
+    assert cfg.train.steps > 0 and cfg.train.checkpoint_every > 0
+
+
+def test_unknown_keys_name_the_key_and_the_valid_keys():
+    with pytest.raises(ConfigError, match=r"train\.lrr.*Valid keys:.*'lr'"):
+        load_run_config("cpu-small", ["train.lrr=1"])
+    with pytest.raises(ConfigError, match=r"'optim'.*Valid"):
+        load_run_config("cpu-small", ["optim.lr=1"])
+    with pytest.raises(UnknownNameError, match="cpu-small"):
+        load_run_config("no-such-config")
+
+
+def test_overrides_parse_yaml_values():
+    cfg = load_run_config("configs/cpu-small.yaml",
+                          ["train.lr=3e-4", "data.augment=false", "model.variant=serial",
+                           "data.train_roots=[a, b]"])
+    assert cfg.train.lr == 3e-4 and cfg.data.augment is False
+    assert cfg.model["variant"] == "serial" and cfg.data.train_roots == ["a", "b"]
+    assert apply_overrides({}, ["a.b.c=1"]) == {"a": {"b": {"c": 1}}}
+    with pytest.raises(ConfigError, match="key.sub=value"):
+        apply_overrides({}, ["nonsense"])

@@ -1,0 +1,162 @@
+"""The training loop: schedule, seeded sharding, exact resume, DDP replicas agreeing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+from torch import nn
+from torch.utils.data import Dataset
+
+from priorpose.errors import ConfigError
+from priorpose.train import RunConfig, Trainer, find_last_checkpoint, load_checkpoint
+from priorpose.train.distributed import DistInfo, SeededShardSampler
+from priorpose.train.trainer import lr_factor
+
+
+class ToyNet(nn.Module):
+    """A small regressor with dropout, so per-step RNG handling matters."""
+
+    def __init__(self, width: int = 16):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(3, width), nn.ReLU(), nn.Dropout(0.2),
+                                 nn.Linear(width, 1))
+
+    def forward(self, batch):
+        return {"y": self.net(batch["x"]).squeeze(-1)}
+
+
+def toy_loss(outputs, batch):
+    mse = ((outputs["y"] - batch["y"]) ** 2).mean()
+    return {"total": mse, "mse": mse}
+
+
+class ToyData(Dataset):
+    """Items with augmentation drawn from numpy's *global* RNG (the hardest case to resume)."""
+
+    def __init__(self, n: int = 20):
+        g = np.random.default_rng(0)
+        self.x = g.normal(size=(n, 3)).astype(np.float32)
+        self.y = (self.x @ np.array([1.0, -2.0, 0.5], dtype=np.float32)).astype(np.float32)
+
+    def __len__(self):
+        return len(self.x)
+
+    def __getitem__(self, i):
+        noise = np.random.normal(scale=0.01, size=3).astype(np.float32)  # noqa: NPY002
+        return {"x": torch.from_numpy(self.x[i] + noise), "y": torch.tensor(self.y[i])}
+
+
+def _config(steps=6, every=3, **train):
+    return RunConfig.from_dict({
+        "name": "toy",
+        "model": {"preset": "toy"},
+        "train": {"steps": steps, "batch_size": 4, "lr": 1e-2, "warmup_steps": 2,
+                  "checkpoint_every": every, "log_every": 1, "progress": False,
+                  "amp": "off", "seed": 3, **train},
+    })
+
+
+def _trainer(run_dir, cfg, loss=toy_loss, dist_info=None):
+    torch.manual_seed(0)
+    return Trainer(ToyNet(), loss, ToyData(), cfg, run_dir, dist_info=dist_info)
+
+
+def test_lr_schedule_warms_up_then_decays_to_the_floor():
+    f = [lr_factor(s, 100, 10, 0.1) for s in range(101)]
+    assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
+    assert all(a >= b for a, b in zip(f[10:], f[11:]))
+    assert f[100] == pytest.approx(0.1)
+
+
+def test_sampler_is_a_function_of_seed_and_epoch_and_shards_disjointly():
+    s0, s1 = SeededShardSampler(10, 2, 5, 0, 2), SeededShardSampler(10, 2, 5, 1, 2)
+    assert s0.batches(3) == SeededShardSampler(10, 2, 5, 0, 2).batches(3)
+    assert s0.batches(3) != s0.batches(4)
+    seen = sum(s0.batches(0), []) + sum(s1.batches(0), [])
+    assert len(seen) == 8 and len(set(seen)) == 8
+    assert not set(sum(s0.batches(0), [])) & set(sum(s1.batches(0), []))
+
+
+def test_resume_gives_the_same_weights_as_an_uninterrupted_run(tmp_path):
+    full = _trainer(tmp_path / "full", _config())
+    res = full.fit()
+    assert res.step == 6
+
+    part = _trainer(tmp_path / "part", _config())
+    assert part.fit(max_steps=3).step == 3
+    resumed = _trainer(tmp_path / "part", _config())
+    res2 = resumed.fit(resume=True)
+    assert res2.start_step == 3 and res2.step == 6
+    a, b = full.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # the optimizer went somewhere: weights differ from the initialisation
+    torch.manual_seed(0)
+    init = ToyNet().state_dict()
+    assert not all(torch.equal(a[k], init[k]) for k in a)
+    # the CSV log of the resumed run has each step once
+    steps = [int(line.split(",")[0]) for line in
+             (tmp_path / "part" / "log.csv").read_text().splitlines()[1:]]
+    assert steps == list(range(1, 7))
+
+
+def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
+    calls = {"n": 0}
+
+    def dying_loss(outputs, batch):
+        calls["n"] += 1
+        if calls["n"] == 5:  # killed during step 5: steps 4 is lost, checkpoint 3 survives
+            raise KeyboardInterrupt
+        return toy_loss(outputs, batch)
+
+    with pytest.raises(KeyboardInterrupt):
+        _trainer(tmp_path / "run", _config(), loss=dying_loss).fit()
+    assert find_last_checkpoint(tmp_path / "run").name == "step_000003"
+    resumed = _trainer(tmp_path / "run", _config())
+    assert resumed.fit(resume=True).start_step == 3
+    full = _trainer(tmp_path / "full", _config())
+    full.fit()
+    a, b = full.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_resume_refuses_a_changed_config_and_fresh_start_refuses_an_existing_run(tmp_path):
+    _trainer(tmp_path / "run", _config()).fit(max_steps=3)
+    with pytest.raises(ConfigError, match="train.lr"):
+        _trainer(tmp_path / "run", _config(lr=0.5)).fit(resume=True)
+    with pytest.raises(ConfigError, match="--resume"):
+        _trainer(tmp_path / "run", _config()).fit()
+    # checkpoint config holds the whole run config
+    _, cfg = load_checkpoint(tmp_path / "run")
+    assert cfg["train"]["steps"] == 6 and cfg["_step"] == 3
+
+
+def _ddp_worker(rank: int, world: int, init_file: str, run_dir: str, out_dir: str) -> None:
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank,
+                            world_size=world)
+    try:
+        torch.manual_seed(rank)  # different initialisations: DDP must broadcast rank 0's
+        tr = Trainer(ToyNet(), toy_loss, ToyData(), _config(steps=4, every=2), run_dir,
+                     dist_info=DistInfo(rank, world, rank, True))
+        tr.fit()
+        torch.save(tr.model.state_dict(), f"{out_dir}/rank{rank}.pt")
+    finally:
+        dist.destroy_process_group()
+
+
+def test_ddp_two_gloo_processes_keep_identical_replicas(tmp_path):
+    mp.spawn(_ddp_worker, args=(2, str(tmp_path / "init"), str(tmp_path / "run"),
+                                str(tmp_path)), nprocs=2, join=True)
+    a = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    b = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    torch.manual_seed(0)
+    assert not torch.equal(a["net.0.weight"], ToyNet().state_dict()["net.0.weight"])
+    # rank 0 alone wrote the checkpoints; they hold the replicas' weights
+    state, _ = load_checkpoint(tmp_path / "run")
+    assert all(torch.equal(state[k], a[k]) for k in a)
+    assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("step_*")) == [
+        "step_000002", "step_000004"]
