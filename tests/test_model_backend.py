@@ -85,3 +85,18 @@ def test_backend_loads_a_saved_checkpoint(tmp_path):
     np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-6)
     with pytest.raises(CheckpointError, match="priorpose"):
         reg.items["priorpose-noprior"](Ctx())
+
+
+def test_estimator_uses_the_networks_input_sizes(small_camera, make_box_scene):
+    """A learned backend imposes its trained point count and crop size on the estimator."""
+    from priorpose import PoseEstimator, RGBDFrame
+    from priorpose.plugin import build_components
+
+    est = PoseEstimator.from_config(
+        {"backend": {"name": "priorpose", "random_init": True, "preset": "cpu-small"},
+         "n_points": 1024, "crop_size": 224},
+        components=build_components(disabled=set(), load_entrypoints=False))
+    assert (est.n_points, est.crop_size) == (512, 96)
+    color, depth, masks = make_box_scene(small_camera, [(40, 30, 30, 0.6)])
+    poses = est.predict(RGBDFrame(color, depth, small_camera), [Detection(masks[0], "mug")])
+    assert poses[0].ok and poses[0].extras["nocs"].shape == (512, 3)

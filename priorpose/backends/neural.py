@@ -45,6 +45,16 @@ class NeuralBackend(Backend):
         self.name = name
         self.batch_size = max(1, int(batch_size))
 
+    @property
+    def n_points(self) -> int:
+        """Observed points per object the network was trained with (the estimator uses it)."""
+        return int(self.net.cfg.n_obs)
+
+    @property
+    def crop_size(self) -> int:
+        """Side of the image crop the network was trained with (the estimator uses it)."""
+        return int(self.net.cfg.crop_size)
+
     @torch.no_grad()
     def estimate(self, batch: ObservationBatch) -> list[ObjectPose]:
         """One pose per item; items of a category the model does not know get a failure."""

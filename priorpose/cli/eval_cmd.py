@@ -29,7 +29,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--results", type=Path, help="a results_*.pkl file or a folder of them")
     src.add_argument("--data", type=Path, help="a NOCS-format dataset root to run a model on")
-    p.add_argument("--config", type=Path, help="estimator config (with --data)")
+    p.add_argument("--config", help="estimator config (with --data)")
     p.add_argument("--checkpoint", type=Path, default=None, help="model checkpoint (with --data)")
     p.add_argument("--split", default="test", help="dataset subset (with --data; default test)")
     p.add_argument("--limit", type=int, default=None, help="evaluate only the first N frames")
@@ -41,9 +41,18 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def records_from_dataset(
-    data: Path, config: Path, checkpoint: Path | None, split: str, limit: int | None
+    data: Path, config: str | Path, checkpoint: Path | None, split: str, limit: int | None,
+    timings: dict | None = None, progress: bool = True,
 ) -> list:
-    """Run the estimator on GT detections (from the instance masks) of every frame."""
+    """Run the estimator on GT detections (from the instance masks) of every frame.
+
+    ``timings``, when given, receives ``ms_per_object`` (wall time of ``predict`` per object)
+    and ``objects``.
+    """
+    import time
+
+    from tqdm import tqdm
+
     from priorpose.core import NOCS_CATEGORIES, Detection
     from priorpose.data.nocs_format import list_frames, read_frame
     from priorpose.estimator import PoseEstimator
@@ -54,13 +63,17 @@ def records_from_dataset(
     if limit is not None:
         refs = refs[:limit]
     records = []
-    for i, ref in enumerate(refs):
+    predict_s, n_objects = 0.0, 0
+    for i, ref in enumerate(tqdm(refs, desc="eval", unit="frame", disable=not progress)):
         nf = read_frame(ref)
         objs = [o for o in nf.objects
                 if not getattr(o, "is_distractor", False) and o.category in NOCS_CATEGORIES]
         objs = [o for o in objs if np.any(nf.instance_mask == o.instance_id)]
         dets = [Detection(nf.instance_mask == o.instance_id, o.category, 1.0) for o in objs]
+        t0 = time.perf_counter()
         preds = estimator.predict(nf.frame, dets) if dets else []
+        predict_s += time.perf_counter() - t0
+        n_objects += len(dets)
         gt_ids = np.array([NOCS_CATEGORIES.index(o.category) + 1 for o in objs], dtype=np.int32)
         gt_sRT = np.tile(np.eye(4), (len(objs), 1, 1))
         for k, o in enumerate(objs):
@@ -73,6 +86,9 @@ def records_from_dataset(
             pred_rec.image_id, gt_ids, gt_sRT, gt_ext, hv, pred_rec.pred_class_ids,
             pred_rec.pred_sRT, pred_rec.pred_scales, pred_rec.pred_scores,
         ))
+    if timings is not None:
+        timings["ms_per_object"] = 1000 * predict_s / max(n_objects, 1)
+        timings["objects"] = n_objects
     return records
 
 
@@ -80,20 +96,27 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``priorpose eval``; prints the table, writes the report if ``--out``."""
     from priorpose.eval import evaluate, format_table, read_results, write_report, write_results
 
+    timings: dict = {}
     if args.results is not None:
         records = read_results(args.results)
     else:
         if args.config is None:
             raise ConfigError("--data needs --config CFG (and usually --checkpoint C)")
         records = records_from_dataset(args.data, args.config, args.checkpoint, args.split,
-                                       args.limit)
+                                       args.limit, timings)
         if args.out is not None:
             write_results(records, Path(args.out) / "results")
     if args.limit is not None and args.results is not None:
         records = records[: args.limit]
     result = evaluate(records, iou=args.iou)
+    companion = evaluate(records, iou="exact" if args.iou == "official" else "official")
     print(format_table(result))
+    print()
+    print(format_table(companion))
+    if timings:
+        print(f"{timings['ms_per_object']:.1f} ms per object (predict wall time, "
+              f"{timings['objects']} objects)")
     if args.out is not None:
-        paths = write_report(result, args.out)
+        paths = write_report(result, args.out, companion, timings)
         print(f"report written to {Path(args.out)} ({', '.join(p.name for p in paths.values())})")
     return 0

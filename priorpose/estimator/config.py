@@ -170,7 +170,11 @@ def _read_file(path: Path) -> Any:
 
 def load_config(cfg: str | Path | Mapping[str, Any] | EstimatorConfig | None = None,
                 **overrides: Any) -> EstimatorConfig:
-    """Resolve ``cfg`` (None = the ``default`` preset) and apply top-level ``overrides``."""
+    """Resolve ``cfg`` (None = the ``default`` preset) and apply top-level ``overrides``.
+
+    Overrides whose value is None are ignored, so ``checkpoint=args.checkpoint`` keeps the
+    config's checkpoint when the option was not given.
+    """
     if isinstance(cfg, EstimatorConfig):
         data, source, base = cfg.to_dict(), cfg.source, None
     elif cfg is None or (isinstance(cfg, str) and not Path(cfg).suffix and "/" not in cfg):
@@ -192,5 +196,5 @@ def load_config(cfg: str | Path | Mapping[str, Any] | EstimatorConfig | None = N
         raise ConfigError(f"cfg must be a path, a dict, a preset name or None, got {type(cfg).__name__}")
     if not isinstance(data, Mapping):
         raise ConfigError(f"config {source} must hold a mapping at top level")
-    merged = {**data, **overrides}
+    merged = {**data, **{k: v for k, v in overrides.items() if v is not None}}
     return EstimatorConfig.from_dict(merged, source=source, base_dir=base)

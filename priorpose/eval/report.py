@@ -104,13 +104,28 @@ def write_objects_csv(result: EvalResult, path: str | Path) -> Path:
     return path
 
 
-def write_report(result: EvalResult, out_dir: str | Path) -> dict[str, Path]:
-    """Write ``metrics.json``, ``table.txt``, ``curves.png``, ``objects.csv`` into ``out_dir``."""
+def write_report(result: EvalResult, out_dir: str | Path, companion: EvalResult | None = None,
+                 extra: dict | None = None) -> dict[str, Path]:
+    """Write ``metrics.json``, ``table.txt``, ``curves.png``, ``objects.csv`` into ``out_dir``.
+
+    Args:
+        result: the main evaluation (its IoU variant labels the tables and curves).
+        companion: the same records scored with the other IoU variant; its metrics go into
+            ``metrics.json`` under ``"iou_<variant>"`` and its table below the main one.
+        extra: more JSON-ready entries for ``metrics.json`` (e.g. timings).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"metrics": out / "metrics.json", "table": out / "table.txt"}
-    paths["metrics"].write_text(json.dumps(metrics_dict(result), indent=2))
-    paths["table"].write_text(format_table(result) + "\n")
+    metrics = metrics_dict(result)
+    table = format_table(result)
+    if companion is not None:
+        comp = metrics_dict(companion)
+        metrics[f"iou_{companion.iou_variant}"] = {"mAP": comp["mAP"], "per_class": comp["per_class"]}
+        table += "\n\n" + format_table(companion)
+    metrics.update(extra or {})
+    paths["metrics"].write_text(json.dumps(metrics, indent=2))
+    paths["table"].write_text(table + "\n")
     paths["curves"] = plot_curves(result, out / "curves.png")
     paths["objects"] = write_objects_csv(result, out / "objects.csv")
     return paths

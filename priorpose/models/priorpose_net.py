@@ -81,7 +81,7 @@ class ModelConfig:
     n_obs: int = 1024
     n_prior: int = 512
     crop_size: int = 224
-    n_categories: int = 6
+    n_categories: int = 1
     categories: tuple[str, ...] = ("bottle", "bowl", "camera", "can", "laptop", "mug")
     image_encoder: str = "cnn"
     image_encoder_params: dict[str, Any] = field(default_factory=dict)
