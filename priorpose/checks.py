@@ -14,11 +14,12 @@ space-separated pattern. Symbols bind across calls that share a ``dims`` dict, s
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
 from priorpose.errors import InvalidInputError, ShapeError
 
-__all__ = ["check_shape", "check_finite"]
+__all__ = ["check_shape", "check_finite", "check_known_keys"]
 
 
 def check_shape(x: Any, pattern: str, *, name: str, dims: dict[str, int] | None = None) -> None:
@@ -58,3 +59,20 @@ def check_finite(x: Any, *, name: str) -> None:
 
     if not np.all(np.isfinite(np.asarray(x))):
         raise InvalidInputError(f"{name} must be finite (no NaN or inf)")
+
+
+def check_known_keys(given: Iterable[str], valid: Iterable[str], *, where: str,
+                     prefix: str = "") -> None:
+    """Raise :class:`ConfigError` naming the unknown keys of ``given`` and the valid ones.
+
+    ``prefix`` (e.g. ``"train."``) is put before the unknown keys in the message.
+
+    >>> check_known_keys({"lr": 1}, ["lr", "steps"], where="train config")
+    """
+    from priorpose.errors import ConfigError
+
+    valid = list(valid)
+    unknown = sorted(set(given) - set(valid))
+    if unknown:
+        raise ConfigError(f"unknown key(s) {[prefix + k for k in unknown]} in {where}. "
+                          f"Valid: {valid}")

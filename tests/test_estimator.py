@@ -109,7 +109,7 @@ def test_backend_failure_is_isolated(prior_dir, scene):
 
 
 def test_config_errors(prior_dir, tmp_path):
-    with pytest.raises(ConfigError, match=r"unknown config key\(s\) \['bakend'\].*Valid"):
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \[.bakend.\].*Valid"):
         _est(prior_dir, bakend="x")
     with pytest.raises(UnknownBackendError, match="Available"):
         _est(prior_dir, backend="nope")
@@ -164,3 +164,10 @@ def test_predict_without_detections_uses_segmenter(prior_dir, small_camera):
         assert max(ious) > 0.8
     with pytest.raises(ConfigError, match="classifier"):
         est.predict(frame)  # class-agnostic detections and no classifier: clear error
+
+
+def test_none_overrides_keep_config_values(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("backend: centroid\ncheckpoint: w.safetensors\n")
+    loaded = load_config(cfg, checkpoint=None, device=None)
+    assert loaded.checkpoint == str(tmp_path / "w.safetensors") and loaded.device == "cpu"

@@ -40,6 +40,7 @@ def test_known_perturbation_lands_in_expected_bins():
     row = res.objects[0]
     assert row.rot_error_deg == pytest.approx(7.0, abs=1e-6)
     assert row.trans_error_cm == pytest.approx(3.0, abs=1e-6)
+    assert row.size_error_rel == pytest.approx(0.0, abs=1e-9)
     # classes without anything score 0 (official: empty recall/precision -> 0), mean = 100/6
     assert res.headline()["10deg5cm"] == pytest.approx(100 / 6)
 
@@ -124,3 +125,9 @@ def test_bad_homogeneous_row_is_refused():
 def test_pose_threshold_must_be_on_the_grid():
     with pytest.raises(InvalidInputError, match="iou_pose_threshold"):
         evaluate([], iou_thresholds=[0.5])
+
+
+def test_size_error_of_a_scaled_prediction():
+    pred = srt(BASE_R, BASE_T, 0.22)  # 10 % larger than the GT's scale 0.2
+    res = evaluate([record("a", [(CAMERA, GT)], [(CAMERA, pred, 0.9)])])
+    assert res.objects[0].size_error_rel == pytest.approx(0.1)

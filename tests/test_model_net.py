@@ -1,5 +1,4 @@
 import io
-import time
 
 import pytest
 import torch
@@ -166,8 +165,8 @@ def test_tiny_model_overfits_a_few_objects():
     inputs, gt = make_batch(B=2, seed=3)
     loss_fn = PriorPoseLoss()
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
-    start, first, last = time.time(), None, None
-    for _ in range(400):
+    first, last = None, None
+    for _ in range(400):  # deterministic: passes at step ~315 here (no wall-clock cap)
         out = net(inputs)
         loss = loss_fn({**out, "points": inputs["points"]}, gt)["total"]
         opt.zero_grad()
@@ -175,6 +174,6 @@ def test_tiny_model_overfits_a_few_objects():
         opt.step()
         first = loss.item() if first is None else first
         last = loss.item()
-        if last < first / 10 or time.time() - start > 30:
+        if last < first / 10:
             break
     assert last < first / 10, (first, last)

@@ -89,11 +89,13 @@ def test_small_perturbation_is_recovered(method):
 
 
 def test_prior_fallback_scales_to_size():
-    """Without model_points the prior is stretched to the pose's size (here the exact shape)."""
+    """Without model_points the prior is stretched to the pose's size (here the exact shape, so
+    the full update is asked for; the default restricts it against a prior)."""
     gt, pts, model = scene("mug")
     init = perturbed(gt, deg=5, dt=0.01, ds=1.05)
     init = init.replace(extras={})
-    [out] = IcpRefiner().refine(make_batch(pts, "mug", model), [init])
+    refiner = IcpRefiner(IcpRefinerConfig(rotation="full", with_scale=True))
+    [out] = refiner.refine(make_batch(pts, "mug", model), [init])
     assert out.extras["refine"]["accepted"], out.extras["refine"]
     assert geodesic_angle_deg(out.rotation, gt.rotation) < 2.0
     assert np.linalg.norm(out.translation - gt.translation) < 0.003
@@ -186,3 +188,74 @@ def test_factory_parameters_match_the_config():
 
     names = list(inspect.signature(build_icp_refiner).parameters)[1:]
     assert names == [f.name for f in dataclasses.fields(IcpRefinerConfig)]
+
+
+def other_instance_points(category: str, seed: int) -> np.ndarray:
+    """``(2048, 3)`` NOCS surface points of another instance: a prior that is not the shape."""
+    return np.asarray(generate_instance(category, seed).mesh.sample(2048, seed=seed))
+
+
+@pytest.mark.parametrize("category", ["bowl", "mug"])
+def test_against_a_prior_the_y_axis_is_kept(category):
+    """Default against a mismatched prior: the input's y axis (table normal) survives exactly."""
+    gt, pts, _ = scene(category, seed=3)
+    init = gt.replace(translation=gt.translation + np.array([0.008, -0.004, 0.006]), extras={})
+    [out] = IcpRefiner().refine(make_batch(pts, category, other_instance_points(category, 11)), [init])
+    info = out.extras["refine"]
+    assert info["rotation_mode"] == "none" and info["with_scale"] is False
+    assert y_axis_angle_deg(out.rotation, init.rotation) < 1e-6
+    if info["accepted"]:
+        assert np.linalg.norm(out.translation - gt.translation) < np.linalg.norm(init.translation
+                                                                                 - gt.translation)
+
+
+def test_about_y_turns_only_about_the_input_y_axis():
+    gt, pts, model = scene("mug")
+    init = gt.replace(rotation=gt.rotation @ rotation_about_axis("y", np.radians(6)),
+                      translation=gt.translation + np.array([0.005, 0.0, 0.004]))
+    [out] = IcpRefiner(IcpRefinerConfig(rotation="about_y")).refine(
+        make_batch(pts, "mug", model), [init])
+    assert out.extras["refine"]["accepted"], out.extras["refine"]
+    assert y_axis_angle_deg(out.rotation, init.rotation) < 1e-6
+    assert geodesic_angle_deg(out.rotation, gt.rotation) < 2.0
+    assert np.linalg.norm(out.translation - gt.translation) < 0.003
+
+
+def test_prior_mismatch_tilt_is_not_accepted_by_default():
+    """A bowl on its table, the prior another bowl: full ICP tilts it, the default does not."""
+    gt, pts, _ = scene("bowl", seed=3)
+    init = gt.replace(extras={})
+    batch = make_batch(pts, "bowl", other_instance_points("bowl", 11))
+    [full] = IcpRefiner(IcpRefinerConfig(rotation="full")).refine(batch, [init])
+    [out] = IcpRefiner().refine(batch, [init])
+    assert y_axis_angle_deg(out.rotation, gt.rotation) < 1e-6
+    # what the default prevents (kept as a check that this case does exercise the tilt)
+    assert not full.extras["refine"]["accepted"] or y_axis_angle_deg(full.rotation, gt.rotation) > 0.05
+
+
+def test_fit_similarity_about_axis_is_the_constrained_minimiser():
+    from priorpose.geometry import umeyama
+    from priorpose.refine import fit_similarity_about_axis
+
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(50, 3))
+    u = np.array([0.2, 1.0, -0.3])
+    R = rotation_about_axis(u, 0.7) @ rotation_about_axis("x", 0.05)  # a small tilt off the axis
+    y = 1.3 * x @ R.T + np.array([0.1, -0.2, 0.3]) + rng.normal(0, 0.01, x.shape)
+    Q, c, d = fit_similarity_about_axis(x, y, u)
+    assert np.allclose(Q @ (u / np.linalg.norm(u)), u / np.linalg.norm(u))
+
+    def cost(Qa):  # best scale and translation for a fixed rotation
+        xs, ys = x - x.mean(0), y - y.mean(0)
+        ca = np.sum((xs @ Qa.T) * ys) / np.sum(xs**2)
+        return np.sum((ca * xs @ Qa.T - ys) ** 2)
+
+    assert cost(Q) <= min(cost(rotation_about_axis(u, a)) for a in np.linspace(-np.pi, np.pi, 1441)) + 1e-9
+    assert np.sum((c * x @ Q.T + d - y) ** 2) == pytest.approx(cost(Q))
+    # on an exact turn about the axis it agrees with the unconstrained fit
+    y2 = 1.3 * x @ rotation_about_axis(u, 0.7).T + 0.5
+    fit = umeyama(x, y2)
+    Q2, c2, d2 = fit_similarity_about_axis(x, y2, u)
+    assert np.allclose(Q2, fit.R) and c2 == pytest.approx(fit.s) and np.allclose(d2, fit.t)
+    Qn, cn, _ = fit_similarity_about_axis(x, y2, None, with_scale=False)
+    assert np.array_equal(Qn, np.eye(3)) and cn == 1.0

@@ -28,7 +28,7 @@ def test_packaged_configs_resolve_to_model_configs(name):
 
 
 def test_unknown_keys_name_the_key_and_the_valid_keys():
-    with pytest.raises(ConfigError, match=r"train\.lrr.*Valid keys:.*'lr'"):
+    with pytest.raises(ConfigError, match=r"train\.lrr.*Valid:.*'lr'"):
         load_run_config("cpu-small", ["train.lrr=1"])
     with pytest.raises(ConfigError, match=r"'optim'.*Valid"):
         load_run_config("cpu-small", ["optim.lr=1"])

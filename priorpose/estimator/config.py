@@ -20,6 +20,7 @@ from typing import Any
 
 import yaml
 
+from priorpose.checks import check_known_keys
 from priorpose.errors import ConfigError, UnknownNameError
 
 __all__ = ["ComponentConfig", "EstimatorConfig", "PRESET_DIR", "available_presets", "load_config"]
@@ -101,10 +102,7 @@ class EstimatorConfig:
         """Validate a mapping; unknown keys raise :class:`ConfigError` listing the valid ones."""
         if not isinstance(d, Mapping):
             raise ConfigError(f"a config must be a mapping, got {type(d).__name__}")
-        unknown = sorted(set(d) - set(cls.keys()))
-        if unknown:
-            raise ConfigError(f"unknown config key(s) {unknown} in {source or 'config'}. "
-                              f"Valid: {cls.keys()}")
+        check_known_keys(d, cls.keys(), where=source or "config")
         kw: dict[str, Any] = dict(d)
         backend = ComponentConfig.parse(kw.get("backend", "geometric"), "backend")
         if backend is None:

@@ -47,6 +47,14 @@ HEADLINE_METRICS: dict[str, tuple] = {
 }
 
 
+def _size_error(pred_sRT: np.ndarray, pred_scales: np.ndarray, gt_sRT: np.ndarray,
+                gt_scales: np.ndarray) -> float:
+    """Mean relative error of the metric box extents (for the per-object table)."""
+    ps = np.cbrt(np.linalg.det(pred_sRT[:3, :3])) * np.asarray(pred_scales, dtype=np.float64)
+    gs = np.cbrt(np.linalg.det(gt_sRT[:3, :3])) * np.asarray(gt_scales, dtype=np.float64)
+    return float(np.mean(np.abs(ps - gs) / np.maximum(gs, 1e-12)))
+
+
 @dataclass(frozen=True)
 class ObjectResult:
     """One row of the per-object table.
@@ -54,7 +62,8 @@ class ObjectResult:
     ``pred_index`` / ``gt_index`` index the image's prediction / GT arrays (-1: none; a row
     with ``pred_index == -1`` is a GT no prediction matched at the pose IoU threshold).
     ``iou`` is the IoU with the matched GT, errors are in degrees and cm against it (NaN if
-    unmatched).
+    unmatched); ``size_error_rel`` is the mean over the three axes of
+    ``|s_pred - s_gt| / s_gt`` for the metric extents ``s = cbrt(det(sR)) * scales``.
     """
 
     image_id: str
@@ -65,6 +74,7 @@ class ObjectResult:
     rot_error_deg: float
     trans_error_cm: float
     score: float
+    size_error_rel: float = float("nan")
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,8 +241,11 @@ def evaluate(
                     row = (gi[j], float(overlaps[a, j]), float(err[0]), float(err[1]))
                 else:
                     row = (-1, float("nan"), float("nan"), float("nan"))
+                size_err = (_size_error(rec.pred_sRT[p], rec.pred_scales[p],
+                                        rec.gt_sRT[gi[j]], rec.gt_scales[gi[j]])
+                            if j > -1 else float("nan"))
                 objects.append(ObjectResult(rec.image_id, name, int(p), int(row[0]), *row[1:],
-                                            float(rec.pred_scores[p])))
+                                            float(rec.pred_scores[p]), size_err))
             for b, g in enumerate(gi):
                 if gt_m[t_pose, b] == -1:
                     objects.append(ObjectResult(rec.image_id, name, -1, int(g), float("nan"),

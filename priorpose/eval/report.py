@@ -91,16 +91,17 @@ def plot_curves(result: EvalResult, path: str | Path) -> Path:
 
 def write_objects_csv(result: EvalResult, path: str | Path) -> Path:
     """Per-object rows: image, class, pred, matched gt, IoU, rot err (deg), trans err (cm),
-    score."""
+    score, relative size error."""
     path = Path(path)
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["image", "class", "pred_index", "gt_index", "iou", "rot_err_deg",
-                    "trans_err_cm", "score"])
+                    "trans_err_cm", "score", "size_err_rel"])
         for o in result.objects:
             w.writerow([o.image_id, o.category, o.pred_index, o.gt_index,
                         *("" if math.isnan(v) else f"{v:.6g}"
-                          for v in (o.iou, o.rot_error_deg, o.trans_error_cm, o.score))])
+                          for v in (o.iou, o.rot_error_deg, o.trans_error_cm, o.score,
+                                    o.size_error_rel))])
     return path
 
 

@@ -9,7 +9,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from priorpose.errors import ConfigError, InvalidInputError
+from priorpose.checks import check_known_keys
+from priorpose.errors import InvalidInputError
 from priorpose.losses.chamfer import chamfer_squared
 from priorpose.losses.consistency import camera_consistency, canonical_consistency
 from priorpose.losses.nocs import nocs_loss
@@ -61,10 +62,7 @@ class LossConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> LossConfig:
         """Build from a plain dict; unknown keys raise :class:`ConfigError` listing the valid."""
-        valid = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(d) - set(valid))
-        if unknown:
-            raise ConfigError(f"unknown loss config key(s) {unknown}. Valid: {valid}")
+        check_known_keys(d, [f.name for f in dataclasses.fields(cls)], where="loss config")
         return cls(**d)
 
     def to_dict(self) -> dict[str, Any]:

@@ -16,6 +16,7 @@ from typing import Any, Literal
 import torch
 from torch import nn
 
+from priorpose.checks import check_known_keys
 from priorpose.errors import ConfigError, InvalidInputError, ShapeError, UnknownNameError
 from priorpose.models.heads import DeformationHead, NocsHead, PoseRegressor
 from priorpose.models.image_encoders import ImageEncoder, build_image_encoder
@@ -118,10 +119,7 @@ class ModelConfig:
         Raises:
             ConfigError: an unknown key (the message lists the valid ones) or a bad value.
         """
-        valid = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(d) - set(valid))
-        if unknown:
-            raise ConfigError(f"unknown model config key(s) {unknown}. Valid: {valid}")
+        check_known_keys(d, [f.name for f in dataclasses.fields(cls)], where="model config")
 
         def tup(x: Any) -> Any:
             return tuple(tup(v) for v in x) if isinstance(x, (list, tuple)) else x

@@ -3,6 +3,7 @@
 from priorpose.refine.icp import IcpRefiner, IcpRefinerConfig, model_points_cam
 from priorpose.refine.update import (
     closest_rotation_about_y,
+    fit_similarity_about_axis,
     invert_similarity,
     split_similarity,
 )
@@ -11,6 +12,7 @@ __all__ = [
     "IcpRefiner",
     "IcpRefinerConfig",
     "closest_rotation_about_y",
+    "fit_similarity_about_axis",
     "invert_similarity",
     "model_points_cam",
     "split_similarity",

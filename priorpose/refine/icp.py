@@ -12,6 +12,13 @@ The result ``T`` maps observed points onto the model; the object is moved by its
 (see :mod:`priorpose.refine.update`). Objects symmetric about canonical y keep the rotation about
 y closest to the input rotation.
 
+What may change (``rotation``, ``with_scale``; both ``"auto"`` by default): against the instance's
+shape (``extras["model_points"]``, e.g. PriorPose) the full similarity; against the category prior
+(e.g. the geometric backend) the translation only. A prior is a mean shape: ICP against it tilts
+the y axis and rescales the object to fit the shape mismatch, and the fit statistics below
+improve while the pose gets worse. Restricted updates keep Open3D's correspondences and re-solve
+the allowed part in closed form (:func:`~priorpose.refine.update.fit_similarity_about_axis`).
+
 Acceptance (both poses measured the same way, on the cleaned observed points, with one metric
 correspondence threshold taken from the input pose's size): the refined pose is kept only when
 its fitness is at least ``min_fitness``, it does not lose more than ``fitness_tolerance`` of
@@ -35,7 +42,12 @@ from priorpose.core.pose import ObjectPose
 from priorpose.core.prior import CategoryPrior
 from priorpose.errors import ConfigError
 from priorpose.geometry import geodesic_angle_deg
-from priorpose.refine.update import closest_rotation_about_y, invert_similarity, split_similarity
+from priorpose.refine.update import (
+    closest_rotation_about_y,
+    fit_similarity_about_axis,
+    invert_similarity,
+    split_similarity,
+)
 
 __all__ = ["IcpRefiner", "IcpRefinerConfig", "model_points_cam"]
 
@@ -43,6 +55,7 @@ _reg = o3d.pipelines.registration
 
 Method = Literal["point_to_plane", "point_to_point", "both"]
 Kernel = Literal["tukey", "huber", "none"]
+RotationMode = Literal["auto", "full", "about_y", "none"]
 
 
 @dataclass(frozen=True)
@@ -53,7 +66,10 @@ class IcpRefinerConfig:
         method: ``"point_to_plane"`` (rigid, robust kernel), ``"point_to_point"`` (scale
             estimated when ``with_scale``) or ``"both"`` (at each distance a point-to-point pass,
             which fixes the scale, then a robust point-to-plane pass).
-        with_scale: estimate a scale factor in the point-to-point pass.
+        with_scale: estimate a scale factor (point-to-point passes and the restricted re-solve):
+            True, False, or ``"auto"``: True when the pose carries the instance's shape
+            (``extras["model_points"]``), False against the category prior (a mean shape: its
+            scale fit mostly absorbs the shape mismatch; measured in docs/refinement.md).
         robust_kernel: ``"tukey"``, ``"huber"`` or ``"none"`` for the point-to-plane passes.
         kernel_k: the kernel's ``k`` as a fraction of each pass's correspondence distance.
         distances: coarse-to-fine maximum correspondence distances (fractions of ``||s||``).
@@ -63,6 +79,16 @@ class IcpRefinerConfig:
         fitness_tolerance: fitness may drop by at most this much.
         min_rmse_gain: relative RMSE decrease that counts as an improvement (0.02 = 2 %).
         min_fitness_gain: fitness increase that counts as an improvement (RMSE not worse).
+        rotation: which rotation update is allowed. ``"full"``: any (Open3D's estimate);
+            ``"about_y"``: only a turn about the input pose's canonical y axis (none for
+            ``continuous_y`` symmetric categories), so the y axis is kept; ``"none"``: rotation
+            kept. Restricted modes run the same Open3D ICP for the correspondences, then re-solve
+            (turn about y,) translation and scale in closed form on them
+            (:func:`~priorpose.refine.update.fit_similarity_about_axis`), re-associating up to
+            ``iterations`` times. ``"auto"``: ``"full"`` when the pose carries the instance's
+            shape (``extras["model_points"]``), else ``"none"`` -- against the category prior
+            (a mean shape) a free rotation tilts the object to fit the shape mismatch, and even a
+            turn about y does more harm than good (measured in docs/refinement.md).
         max_rotation_deg: largest accepted rotation change (degrees).
         max_translation: largest accepted translation change (fraction of ``||s||``).
         max_scale_change: largest accepted ``|s'/s - 1|``.
@@ -75,7 +101,7 @@ class IcpRefinerConfig:
     """
 
     method: Method = "both"
-    with_scale: bool = True
+    with_scale: bool | Literal["auto"] = "auto"
     robust_kernel: Kernel = "tukey"
     kernel_k: float = 0.5
     distances: tuple[float, ...] = (0.1, 0.05, 0.025)
@@ -85,6 +111,7 @@ class IcpRefinerConfig:
     fitness_tolerance: float = 0.02
     min_rmse_gain: float = 0.02
     min_fitness_gain: float = 0.05
+    rotation: RotationMode = "auto"
     max_rotation_deg: float = 20.0
     max_translation: float = 0.3
     max_scale_change: float = 0.25
@@ -98,6 +125,8 @@ class IcpRefinerConfig:
         choices = {
             "method": ("point_to_plane", "point_to_point", "both"),
             "robust_kernel": ("tukey", "huber", "none"),
+            "rotation": ("auto", "full", "about_y", "none"),
+            "with_scale": (True, False, "auto"),
         }
         for key, valid in choices.items():
             if getattr(self, key) not in valid:
@@ -117,13 +146,9 @@ def model_points_cam(pose: ObjectPose, prior: CategoryPrior | None) -> np.ndarra
     otherwise the prior, centred on its box and stretched per axis so that its extents equal
     ``pose.size``, then ``R p + t``. None when neither gives finite points.
     """
-    mp = pose.extras.get("model_points")
+    mp = _instance_points(pose)
     if mp is not None:
-        mp = np.asarray(mp, dtype=np.float64)
-        if mp.ndim == 2 and mp.shape[1] == 3 and len(mp) >= 4:
-            mp = mp[np.all(np.isfinite(mp), axis=1)]
-            if len(mp) >= 4:
-                return pose.nocs_to_cam(mp)
+        return pose.nocs_to_cam(mp)
     if prior is None:
         return None
     p = np.asarray(prior.points, dtype=np.float64)
@@ -131,6 +156,18 @@ def model_points_cam(pose: ObjectPose, prior: CategoryPrior | None) -> np.ndarra
     ext = np.maximum(hi - lo, 1e-9)
     metric = (p - (lo + hi) / 2) * (pose.size / ext)
     return metric @ pose.rotation.T + pose.translation
+
+
+def _instance_points(pose: ObjectPose) -> np.ndarray | None:
+    """The finite rows of ``pose.extras["model_points"]`` (NOCS, ``(M, 3)``), None if unusable."""
+    mp = pose.extras.get("model_points")
+    if mp is None:
+        return None
+    mp = np.asarray(mp, dtype=np.float64)
+    if mp.ndim != 2 or mp.shape[1] != 3:
+        return None
+    mp = mp[np.all(np.isfinite(mp), axis=1)]
+    return mp if len(mp) >= 4 else None
 
 
 def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
@@ -205,7 +242,14 @@ class IcpRefiner(Refiner):
 
         eval_dist = cfg.eval_distance * scale
         fit0, rmse0 = _fit(source, target, eval_dist)
-        T = self._register(source, target, scale)
+        instance = _instance_points(pose) is not None
+        mode = ("full" if instance else "none") if cfg.rotation == "auto" else cfg.rotation
+        with_scale = instance if cfg.with_scale == "auto" else bool(cfg.with_scale)
+        T = self._register(source, target, scale, with_scale)
+        if mode != "full":
+            symmetric = prior is not None and prior.symmetry.kind == "continuous_y"
+            axis = None if mode == "none" or symmetric else pose.rotation[:, 1]
+            T = self._restrict(source, target, T, axis, cfg.distances[-1] * scale, with_scale)
         Q, c, d = split_similarity(T)
         A, a, b = invert_similarity(Q, c, d)
         R1 = A @ pose.rotation
@@ -222,7 +266,7 @@ class IcpRefiner(Refiner):
             "fitness_before": fit0, "fitness_after": fit1,
             "rmse_before_m": rmse0, "rmse_after_m": rmse1,
             "rotation_change_deg": d_rot, "translation_change_m": d_t, "scale_change": d_s,
-            "n_points": len(pts),
+            "n_points": len(pts), "rotation_mode": mode, "with_scale": with_scale,
         }
         if fit1 < cfg.min_fitness:
             return reject(f"fitness {fit1:.3f} below min_fitness {cfg.min_fitness}", **info)
@@ -241,11 +285,11 @@ class IcpRefiner(Refiner):
         return refined, {"accepted": True, "reason": "improved", **info}
 
     def _register(self, source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud,
-                  scale: float) -> np.ndarray:
+                  scale: float, with_scale: bool) -> np.ndarray:
         """``(4, 4)`` similarity moving the observed points onto the posed model."""
         cfg = self.config
         criteria = _reg.ICPConvergenceCriteria(1e-6, 1e-6, int(cfg.iterations))
-        point = _reg.TransformationEstimationPointToPoint(with_scaling=bool(cfg.with_scale))
+        point = _reg.TransformationEstimationPointToPoint(with_scaling=with_scale)
         T = np.eye(4)
         for frac in cfg.distances:  # coarse to fine
             dist = frac * scale
@@ -255,6 +299,33 @@ class IcpRefiner(Refiner):
                 plane = _reg.TransformationEstimationPointToPlane(self._kernel(cfg.kernel_k * dist))
                 T = _reg.registration_icp(source, target, dist, T, plane, criteria).transformation
         return np.asarray(T)
+
+    def _restrict(self, source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud,
+                  T: np.ndarray, axis: np.ndarray | None, dist: float,
+                  with_scale: bool) -> np.ndarray:
+        """``T`` re-solved with its rotation restricted to turns about ``axis`` (None: identity).
+
+        Correspondences are Open3D's (``evaluate_registration`` within ``dist`` at the current
+        estimate, starting from the unrestricted ICP result); the constrained similarity is fitted
+        in closed form on them, and this repeats until the correspondences settle.
+        """
+        src, tgt = np.asarray(source.points), np.asarray(target.points)
+        with_scale = with_scale and self.config.method != "point_to_plane"
+        T_fit = T
+        for _ in range(int(self.config.iterations)):
+            corr = np.asarray(_reg.evaluate_registration(source, target, dist, T_fit).correspondence_set)
+            if len(corr) < 3:
+                break
+            Q, c, d = fit_similarity_about_axis(src[corr[:, 0]], tgt[corr[:, 1]], axis, with_scale)
+            T_new = np.eye(4)
+            T_new[:3, :3], T_new[:3, 3] = c * Q, d
+            done = np.abs(T_new - T_fit).max() < 1e-7 and T_fit is not T
+            T_fit = T_new
+            if done:
+                break
+        if T_fit is T:  # no correspondences at all: keep the pose rather than trust a tilt
+            return np.eye(4)
+        return T_fit
 
     def _kernel(self, k: float) -> _reg.RobustKernel:
         if self.config.robust_kernel == "tukey":

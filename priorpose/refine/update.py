@@ -11,8 +11,9 @@ import numpy as np
 
 from priorpose.checks import check_shape
 from priorpose.errors import InvalidInputError
+from priorpose.geometry import rotation_about_axis
 
-__all__ = ["split_similarity", "invert_similarity", "closest_rotation_about_y"]
+__all__ = ["split_similarity", "invert_similarity", "closest_rotation_about_y", "fit_similarity_about_axis"]
 
 
 def split_similarity(T: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
@@ -70,3 +71,50 @@ def closest_rotation_about_y(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     c, s = np.cos(phi), np.sin(phi)
     Ry = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     return np.asarray(R, dtype=np.float64) @ Ry
+
+
+def fit_similarity_about_axis(src: np.ndarray, dst: np.ndarray, axis: np.ndarray | None,
+                              with_scale: bool = True) -> tuple[np.ndarray, float, np.ndarray]:
+    """Least-squares ``dst ~ c Q src + d`` with ``Q`` a rotation about ``axis`` (or ``Q = I``).
+
+    The constrained counterpart of :func:`priorpose.geometry.umeyama`: with ``axis`` ``(3,)``
+    the rotation may only turn about that direction (closed form: for centred points the
+    objective is ``cos(phi) sum(x_perp . y) + sin(phi) sum((u x x) . y)`` plus a constant);
+    with ``axis=None`` only the scale and the translation are fitted.
+
+    Args:
+        src, dst: ``(N, 3)`` corresponding points, N >= 3.
+        axis: ``(3,)`` rotation axis (any length), or None for no rotation.
+        with_scale: fit ``c``, else ``c = 1``.
+
+    Returns:
+        ``(Q (3, 3), c, d (3,))``, the same split as :func:`split_similarity`.
+
+    >>> import numpy as np
+    >>> from priorpose.geometry import rotation_about_axis
+    >>> x = np.random.default_rng(0).normal(size=(20, 3))
+    >>> Q, c, d = fit_similarity_about_axis(x, 2 * x @ rotation_about_axis("y", 0.3).T + 1, [0, 1, 0])
+    >>> bool(np.allclose(Q, rotation_about_axis("y", 0.3))), round(c, 6), d.round(6).tolist()
+    (True, 2.0, [1.0, 1.0, 1.0])
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    dims: dict[str, int] = {}
+    check_shape(src, "N 3", name="src", dims=dims)
+    check_shape(dst, "N 3", name="dst", dims=dims)
+    if len(src) < 3:
+        raise InvalidInputError(f"fit_similarity_about_axis needs at least 3 points, got {len(src)}")
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    xs, xd = src - mu_s, dst - mu_d
+    Q = np.eye(3)
+    if axis is not None:
+        u = np.asarray(axis, dtype=np.float64)
+        u = u / np.linalg.norm(u)
+        perp = xs - np.outer(xs @ u, u)
+        phi = float(np.arctan2(np.sum(np.cross(u, xs) * xd), np.sum(perp * xd)))
+        Q = rotation_about_axis(u, phi)
+    var_s = float(np.sum(xs**2))
+    c = float(np.sum((xs @ Q.T) * xd) / var_s) if with_scale and var_s > 0 else 1.0
+    if not c > 0:
+        raise InvalidInputError(f"fit_similarity_about_axis found a non-positive scale {c}")
+    return Q, c, mu_d - c * Q @ mu_s

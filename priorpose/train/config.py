@@ -26,6 +26,7 @@ from typing import Any
 
 import yaml
 
+from priorpose.checks import check_known_keys
 from priorpose.errors import ConfigError, UnknownNameError
 
 __all__ = [
@@ -186,13 +187,7 @@ def dataclass_from_dict(cls: type, d: dict[str, Any], prefix: str = "") -> Any:
     if hasattr(cls, "from_dict") and cls not in (DataConfig, TrainConfig):
         return cls.from_dict(d)
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - set(fields))
-    if unknown:
-        where = f"{prefix}." if prefix else ""
-        raise ConfigError(
-            f"unknown key(s) {[where + k for k in unknown]} in {cls.__name__}. "
-            f"Valid keys: {sorted(fields)}"
-        )
+    check_known_keys(d, sorted(fields), where=cls.__name__, prefix=f"{prefix}." if prefix else "")
     kwargs = {k: _coerce(f"{prefix}.{k}" if prefix else k, str(fields[k].type), v)
               for k, v in d.items()}
     try:
