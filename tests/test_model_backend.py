@@ -100,3 +100,15 @@ def test_estimator_uses_the_networks_input_sizes(small_camera, make_box_scene):
     color, depth, masks = make_box_scene(small_camera, [(40, 30, 30, 0.6)])
     poses = est.predict(RGBDFrame(color, depth, small_camera), [Detection(masks[0], "mug")])
     assert poses[0].ok and poses[0].extras["nocs"].shape == (512, 3)
+
+
+def test_pose_source_umeyama_returns_the_correspondence_fit():
+    torch.manual_seed(0)
+    backend = NeuralBackend(PriorPoseNet(TINY), pose_source="umeyama")
+    pose = backend.estimate(_batch(["mug"]))[0]
+    u = pose.extras["umeyama_pose"]
+    np.testing.assert_allclose(pose.rotation, u["rotation"], atol=1e-6)
+    np.testing.assert_allclose(pose.translation, u["translation"], atol=1e-6)
+    assert "regressed_pose" in pose.extras
+    with pytest.raises(Exception, match="pose_source"):
+        NeuralBackend(PriorPoseNet(TINY), pose_source="icp")

@@ -77,7 +77,7 @@ def perturbed(gt: ObjectPose, deg: float = 8.0, dt: float = 0.015, ds: float = 1
 def test_small_perturbation_is_recovered(method):
     gt, pts, model = scene("mug")
     init = perturbed(gt)
-    [out] = IcpRefiner(IcpRefinerConfig(method=method)).refine(
+    [out] = IcpRefiner(IcpRefinerConfig(method=method, rotation="auto", with_scale="auto")).refine(
         make_batch(pts, "mug", model), [init])
     info = out.extras["refine"]
     assert info["accepted"], info
@@ -259,3 +259,14 @@ def test_fit_similarity_about_axis_is_the_constrained_minimiser():
     assert np.allclose(Q2, fit.R) and c2 == pytest.approx(fit.s) and np.allclose(d2, fit.t)
     Qn, cn, _ = fit_similarity_about_axis(x, y2, None, with_scale=False)
     assert np.array_equal(Qn, np.eye(3)) and cn == 1.0
+
+
+def test_default_moves_only_the_translation():
+    gt, pts, model = scene("mug")
+    init = perturbed(gt, deg=3, dt=0.01, ds=1.0)
+    [out] = IcpRefiner().refine(make_batch(pts, "mug", model), [init])
+    assert out.extras["refine"]["accepted"], out.extras["refine"]
+    np.testing.assert_allclose(out.rotation, init.rotation, atol=1e-12)
+    np.testing.assert_allclose(out.size, init.size, atol=1e-12)
+    assert np.linalg.norm(out.translation - gt.translation) < np.linalg.norm(
+        init.translation - gt.translation)

@@ -86,6 +86,12 @@ def _make_estimator(backend: str):
     return PoseEstimator.from_config({"backend": {"name": backend}})
 
 
+def _make_estimator_from_config(config: str):
+    from priorpose.estimator import PoseEstimator
+
+    return PoseEstimator.from_config(config)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=20)
@@ -93,6 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--poses", choices=("gt", "estimated"), default="gt")
     ap.add_argument("--backend", action="append",
                     help="estimator backend(s) for --poses estimated (repeatable)")
+    ap.add_argument("--config", action="append",
+                    help="estimator config file or preset for --poses estimated (repeatable), "
+                         "e.g. geometric-icp or priorpose")
     ap.add_argument("--categories", default="can,bottle,mug",
                     help="comma-separated target/distractor categories")
     ap.add_argument("--record", type=Path, default=None,
@@ -102,8 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     robot = panda()
     planner = GraspPlanner(robot)
     gripper = Gripper.panda()
-    runs = [("gt", None)] if args.poses == "gt" else [
-        (b, _make_estimator(b)) for b in (args.backend or ["geometric"])]
+    if args.poses == "gt":
+        runs = [("gt", None)]
+    else:
+        runs = [(b, _make_estimator(b)) for b in (args.backend or [])]
+        runs += [(c, _make_estimator_from_config(c)) for c in (args.config or [])]
+        runs = runs or [("geometric", _make_estimator("geometric"))]
     rows = []
     for name, est in runs:
         t0 = time.time()

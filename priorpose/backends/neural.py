@@ -39,11 +39,15 @@ class NeuralBackend(Backend):
     """
 
     def __init__(self, net: PriorPoseNet, device: str = "cpu", name: str = "priorpose",
-                 batch_size: int = 16):
+                 batch_size: int = 16, pose_source: str = "regressor"):
         self.net = net.to(device).eval()
         self.device = torch.device(device)
         self.name = name
         self.batch_size = max(1, int(batch_size))
+        if pose_source not in ("regressor", "umeyama"):
+            raise ConfigError(f"pose_source {pose_source!r} is not valid. Valid: "
+                              "['regressor', 'umeyama']")
+        self.pose_source = pose_source
 
     @property
     def n_points(self) -> int:
@@ -105,11 +109,15 @@ class NeuralBackend(Backend):
             }
             if out["model"] is not None:
                 extras["model_points"] = out["model"][b].cpu().numpy()
-            R = out["rotation"][b].double().cpu().numpy()
+            regressed = {"rotation": out["rotation"][b].double().cpu().numpy(),
+                         "translation": out["translation"][b].cpu().numpy(),
+                         "size": out["size"][b].cpu().numpy()}
+            extras["regressed_pose"] = {k: v.tolist() for k, v in regressed.items()}
+            main = regressed if self.pose_source == "regressor" else {
+                k: np.asarray(v, dtype=np.float64) for k, v in extras["umeyama_pose"].items()}
             poses.append(ObjectPose(
-                category=batch.categories[b], rotation=R,
-                translation=out["translation"][b].cpu().numpy(),
-                size=out["size"][b].cpu().numpy(),
+                category=batch.categories[b], rotation=main["rotation"],
+                translation=main["translation"], size=main["size"],
                 score=float(batch.detections[b].score) if batch.detections else 1.0,
                 extras=extras))
         return poses
@@ -134,9 +142,12 @@ def build_network(config: dict[str, Any], context: Any = None) -> PriorPoseNet:
 
 def _make_factory(name: str, variant: str):
     def factory(context: Any, *, preset: str = "cpu-small", random_init: bool = False,
-                batch_size: int = 16) -> NeuralBackend:
+                batch_size: int = 16, pose_source: str = "regressor") -> NeuralBackend:
         """Build from ``context.checkpoint``; ``random_init=True`` (smoke tests only) builds an
-        untrained ``preset`` network when no checkpoint is given."""
+        untrained ``preset`` network when no checkpoint is given. ``pose_source``: the pose
+        returned, ``"regressor"`` (the paper's deep pose regressor) or ``"umeyama"`` (the
+        reliability-weighted similarity fit of the NOCS correspondences); the other one is kept
+        in the extras (``regressed_pose`` / ``umeyama_pose``)."""
         ckpt: Path | None = getattr(context, "checkpoint", None)
         device = getattr(context, "device", "cpu")
         if ckpt is None:
@@ -146,7 +157,7 @@ def _make_factory(name: str, variant: str):
                     "`priorpose train`), or random_init=True for an untrained smoke-test model")
             torch.manual_seed(int(getattr(context, "seed", 0)))
             net = PriorPoseNet(get_preset(preset).replace(variant=variant))
-            return NeuralBackend(net, device, name, batch_size)
+            return NeuralBackend(net, device, name, batch_size, pose_source)
         from priorpose.train.checkpoint import load_checkpoint, load_state_dict_into
 
         state, config = load_checkpoint(ckpt)
@@ -159,7 +170,7 @@ def _make_factory(name: str, variant: str):
                                   f"{name!r} needs {variant!r} (use backend "
                                   f"{_name_of(net.cfg.variant)!r})")
         load_state_dict_into(net, state, source=f"checkpoint {ckpt}")
-        return NeuralBackend(net, device, name, batch_size)
+        return NeuralBackend(net, device, name, batch_size, pose_source)
 
     factory.__name__ = f"{name.replace('-', '_')}_backend"
     return factory

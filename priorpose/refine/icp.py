@@ -12,11 +12,14 @@ The result ``T`` maps observed points onto the model; the object is moved by its
 (see :mod:`priorpose.refine.update`). Objects symmetric about canonical y keep the rotation about
 y closest to the input rotation.
 
-What may change (``rotation``, ``with_scale``; both ``"auto"`` by default): against the instance's
-shape (``extras["model_points"]``, e.g. PriorPose) the full similarity; against the category prior
-(e.g. the geometric backend) the translation only. A prior is a mean shape: ICP against it tilts
+What may change (``rotation``, ``with_scale``): by default the translation only
+(``rotation="none"``, ``with_scale=False``); ``"auto"`` frees rotation and scale when the pose
+carries the instance's shape (``extras["model_points"]``, e.g. PriorPose) and keeps them against
+the category prior; ``"full"`` always frees them. A prior is a mean shape: ICP against it tilts
 the y axis and rescales the object to fit the shape mismatch, and the fit statistics below
-improve while the pose gets worse. Restricted updates keep Open3D's correspondences and re-solve
+improve while the pose gets worse; the shipped PriorPose model's reconstruction is not yet
+accurate enough either (full ICP lowered its 10deg2cm by 1.9 points; measured in
+docs/refinement.md), hence the translation-only default. Restricted updates keep Open3D's correspondences and re-solve
 the allowed part in closed form (:func:`~priorpose.refine.update.fit_similarity_about_axis`).
 
 Acceptance (both poses measured the same way, on the cleaned observed points, with one metric
@@ -101,7 +104,7 @@ class IcpRefinerConfig:
     """
 
     method: Method = "both"
-    with_scale: bool | Literal["auto"] = "auto"
+    with_scale: bool | Literal["auto"] = False
     robust_kernel: Kernel = "tukey"
     kernel_k: float = 0.5
     distances: tuple[float, ...] = (0.1, 0.05, 0.025)
@@ -111,7 +114,7 @@ class IcpRefinerConfig:
     fitness_tolerance: float = 0.02
     min_rmse_gain: float = 0.02
     min_fitness_gain: float = 0.05
-    rotation: RotationMode = "auto"
+    rotation: RotationMode = "none"
     max_rotation_deg: float = 20.0
     max_translation: float = 0.3
     max_scale_change: float = 0.25

@@ -1,5 +1,5 @@
 # cpu-small (joint): sized to train a useful model in about an hour on 2 CPU cores.
-# priorpose synth --out data/synthnocs --split train --frames 2000
+# priorpose synth --out data/synthnocs --split train --frames 3000 --workers 2
 # priorpose synth --out data/synthnocs --split val
 # priorpose train --config cpu-small --out runs/cpu-small
 data:
@@ -16,7 +16,7 @@ model:
   fusion: seeded
 loss: {}                # LossConfig defaults (priorpose.losses.LossConfig)
 train:
-  steps: 2000
+  steps: 3000
   batch_size: 16
   lr: 1.0e-3
   weight_decay: 1.0e-4

@@ -1,0 +1,56 @@
+"""The model and classifier that ship inside the package: they load, verify and work."""
+
+import numpy as np
+import pytest
+
+from priorpose import PoseEstimator
+from priorpose.core import default_symmetry
+from priorpose.estimator.config import PRESET_DIR, load_config
+from priorpose.geometry import pose_error
+from priorpose.synth import render_scene, sample_scene
+from priorpose.synth.noise import DepthNoise
+from priorpose.train.checkpoint import load_checkpoint
+
+
+@pytest.fixture(scope="module")
+def scene():
+    # test-split instances: never seen in training
+    return render_scene(sample_scene(123, split="test", n_objects=5), noise=DepthNoise())
+
+
+@pytest.fixture(scope="module")
+def estimator():
+    return PoseEstimator.from_config("priorpose")
+
+
+def test_shipped_checkpoint_verifies_and_is_small():
+    cfg = load_config("priorpose")
+    path = (PRESET_DIR / cfg.checkpoint).resolve()
+    assert path.stat().st_size < 20 * 2**20
+    state, config = load_checkpoint(path)  # checks the SHA-256 sidecar
+    assert config["model"]["variant"] == "joint" and len(state) > 10
+
+
+def test_shipped_model_estimates_unseen_instances(scene, estimator):
+    gts = [o for o in scene.objects if not o.is_distractor and o.n_pixels >= 400]
+    poses = estimator.predict(scene.frame, [d for d in scene.detections(min_pixels=400)])
+    assert len(poses) == len(gts) >= 3
+    errs = []
+    for o, p in zip(gts, poses):
+        assert p.ok and p.category == o.category
+        assert p.extras["model_points"].shape[1] == 3
+        sym = default_symmetry(o.category).kind == "continuous_y" or (
+            o.category == "mug" and not o.handle_visible)
+        gt = type(p)(o.category, o.rotation, o.translation, o.size)
+        errs.append(pose_error(p, gt, sym))
+    errs = np.array(errs)
+    assert np.median(errs[:, 1]) < 3.0  # translation, cm
+    assert np.median(errs[:, 0]) < 20.0  # rotation, degrees
+    assert np.median(errs[:, 2]) < 0.25  # relative size
+
+
+def test_predict_without_masks_uses_segmenter_and_classifier(scene, estimator):
+    poses = estimator.predict(scene.frame)
+    gts = {o.category for o in scene.objects if not o.is_distractor and o.n_pixels >= 400}
+    found = {p.category for p in poses if p.ok}
+    assert len(poses) >= 2 and len(found & gts) >= 2
