@@ -20,7 +20,8 @@ the y axis and rescales the object to fit the shape mismatch, and the fit statis
 improve while the pose gets worse; the shipped PriorPose model's reconstruction is not yet
 accurate enough either (full ICP lowered its 10deg2cm by 1.9 points; measured in
 docs/refinement.md), hence the translation-only default. Restricted updates keep Open3D's
-correspondences and re-solve the allowed part in closed form (:func:`~priorpose.refine.update.fit_similarity_about_axis`).
+correspondences and re-solve the allowed part in closed form
+(:func:`~priorpose.refine.update.fit_similarity_about_axis`).
 
 Acceptance (both poses measured the same way, on the cleaned observed points, with one metric
 correspondence threshold taken from the input pose's size): the refined pose is kept only when
