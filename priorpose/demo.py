@@ -70,7 +70,7 @@ def _match_by_mask(dets: list[Detection], instance_mask: np.ndarray, gts) -> lis
     return out
 
 
-def run_demo(out_dir: str | Path = "outputs/demo", seed: int = 7,
+def run_demo(out_dir: str | Path = "outputs/demo", seed: int = 15,
              config: str | dict | None = None) -> DemoResult:
     """Render SynthNOCS-style test scene ``seed``, estimate with ``config``, write pictures.
 

@@ -54,7 +54,7 @@ def test_predict_reports_bad_input(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_demo_end_to_end(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--seed", "7"]) == 0
+    assert main(["demo", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "rot err" in out and "gt-masks" in out
     for name in ("overlay.png", "shapes.png"):

@@ -5,10 +5,11 @@
   presets on random inputs of the preset's sizes.
 - ``fusion``: the seeded vs dense fusion transformer (``paper`` widths) at L = 768, 1536,
   3072, 6144 tokens (2/3 observation, 1/3 prior): forward time and peak memory. Peak memory is
-  the process's maximum resident set size after one forward (``resource.getrusage``
-  ``ru_maxrss``) minus its resident set size just before it (``/proc/self/statm``), each
-  configuration in a fresh subprocess; a lower bound when an earlier peak (imports) was
-  higher than the forward's.
+  the growth of the resident set during the first forward (a warm-up would leave freed memory
+  in the allocator for reuse): the peak RSS is reset (Linux ``/proc/self/clear_refs``), then
+  ``VmHWM - VmRSS`` of ``/proc/self/status``; each configuration in a fresh subprocess. CPU
+  attention runs through ``scaled_dot_product_attention``, whose CPU kernel works in blocks, so
+  dense fusion's cost shows in time more than in memory.
 """
 
 from __future__ import annotations
@@ -101,15 +102,24 @@ def bench_model(presets: list[str], repeats: int = 3, train_steps: int = 3) -> l
     return rows
 
 
-def _current_rss_kib() -> int:
-    """Resident set size now (KiB; Linux ``/proc/self/statm``), else the max RSS so far."""
+def _status_kib(field: str) -> int | None:
+    """A ``/proc/self/status`` memory field (``VmRSS``, ``VmHWM``) in KiB, None if unavailable."""
     try:
-        import os
-
-        pages = int(Path("/proc/self/statm").read_text().split()[1])
-        return pages * os.sysconf("SC_PAGE_SIZE") // 1024
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
     except (OSError, ValueError, IndexError):
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        pass
+    return None
+
+
+def _reset_peak_rss() -> bool:
+    """Reset the process's peak RSS (Linux: write 5 to ``/proc/self/clear_refs``)."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
 
 
 def _fusion_once(fusion: str, L: int, repeats: int) -> dict:
@@ -125,11 +135,15 @@ def _fusion_once(fusion: str, L: int, repeats: int) -> dict:
     D = cfg.d_model
     x = (torch.randn(1, n_obs, D), torch.randn(1, n_obs, 3),
          torch.randn(1, n_prior, D), torch.randn(1, n_prior, 3))
-    before = _current_rss_kib()
     with torch.inference_mode():
+        # the first forward: a warm-up would leave freed memory in the allocator for reuse
+        exact = _reset_peak_rss()
+        before = _status_kib("VmRSS") if exact else None
         f(*x)
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        peak = _status_kib("VmHWM") if exact else None
         t = _time(lambda: f(*x), repeats, warmup=0)
+    if before is None or peak is None:  # no /proc: fall back to the lifetime peak
+        before, peak = 0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"fusion": fusion, "tokens": L, "forward_ms": 1000 * t,
             "peak_rss_delta_MiB": (peak - before) / 1024}
 
