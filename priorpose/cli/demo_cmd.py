@@ -8,7 +8,8 @@ import argparse
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="render a seeded scene, estimate poses, print errors")
     p.add_argument("--out", default="outputs/demo", help="folder for the pictures")
-    p.add_argument("--seed", type=int, default=15, help="scene seed (SynthNOCS test split; 15 has five categories)")
+    p.add_argument("--seed", type=int, default=15,
+                   help="scene seed (SynthNOCS test split; 15 has five categories)")
     p.add_argument("--config", default=None, help="config file or preset (default: 'default')")
     p.set_defaults(func=run)
 
