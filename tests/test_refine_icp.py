@@ -186,8 +186,12 @@ def test_factory_parameters_match_the_config():
     import dataclasses
     import inspect
 
-    names = list(inspect.signature(build_icp_refiner).parameters)[1:]
-    assert names == [f.name for f in dataclasses.fields(IcpRefinerConfig)]
+    params = list(inspect.signature(build_icp_refiner).parameters.values())[1:]
+    assert [p.name for p in params] == [f.name for f in dataclasses.fields(IcpRefinerConfig)]
+    # one source of defaults: the registered refiner is the config's default refiner
+    assert {p.name: p.default for p in params} == dataclasses.asdict(IcpRefinerConfig())
+    built = build_icp_refiner(None, distances=[0.1, 0.05])
+    assert built.config.distances == (0.1, 0.05) and built.config.rotation == "none"
 
 
 def other_instance_points(category: str, seed: int) -> np.ndarray:

@@ -7,7 +7,7 @@ from priorpose.plugin.manager import (
     get_components,
     reset_components,
 )
-from priorpose.plugin.registry import BuildContext, ComponentEntry, Registry
+from priorpose.plugin.registry import BuildContext, ComponentEntry, Registry, config_factory
 from priorpose.plugin.spec import hookimpl, hookspec
 
 __all__ = [
@@ -17,6 +17,7 @@ __all__ = [
     "PluginFailure",
     "Registry",
     "build_components",
+    "config_factory",
     "get_components",
     "hookimpl",
     "hookspec",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -11,7 +12,7 @@ from typing import Any
 from priorpose.core.prior import CategoryPrior
 from priorpose.errors import ConfigError, UnknownBackendError
 
-__all__ = ["BuildContext", "ComponentEntry", "Registry"]
+__all__ = ["BuildContext", "ComponentEntry", "Registry", "config_factory"]
 
 
 @dataclass(frozen=True)
@@ -109,3 +110,36 @@ class Registry:
                     f"Valid: {entry.parameters()}"
                 )
         return entry.factory(context, **params)
+
+
+def config_factory(config_cls: type, build: Callable[[BuildContext, Any], Any],
+                   name: str | None = None) -> Callable[..., Any]:
+    """A factory ``(context, **fields)`` for components configured by a dataclass.
+
+    The factory's signature lists the fields of ``config_cls`` with their defaults, so the
+    registry rejects unknown parameters and lists the valid ones, and the defaults live in one
+    place (the dataclass). Lists given for tuple-valued fields (YAML has no tuples) become
+    tuples. ``build(context, config)`` makes the component.
+    """
+    fields = dataclasses.fields(config_cls)
+    tuple_fields = {f.name for f in fields if isinstance(f.default, tuple)}
+
+    def factory(context: BuildContext, **params: Any) -> Any:
+        params = {k: tuple(v) if k in tuple_fields and isinstance(v, list) else v
+                  for k, v in params.items()}
+        return build(context, config_cls(**params))
+
+    def default(f: dataclasses.Field) -> Any:
+        if f.default is not dataclasses.MISSING:
+            return f.default
+        if f.default_factory is not dataclasses.MISSING:
+            return f.default_factory()
+        return inspect.Parameter.empty
+
+    P = inspect.Parameter
+    factory.__signature__ = inspect.Signature(  # type: ignore[attr-defined]
+        [P("context", P.POSITIONAL_OR_KEYWORD)]
+        + [P(f.name, P.KEYWORD_ONLY, default=default(f)) for f in fields])
+    factory.__name__ = name or f"build_from_{config_cls.__name__}"
+    factory.__doc__ = f"Build from a :class:`{config_cls.__name__}` (keyword per field)."
+    return factory
