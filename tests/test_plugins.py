@@ -109,3 +109,22 @@ def test_real_geometric_plugin_is_installed():
     comps = build_components(disabled=set())
     assert "geometric" in comps.backends
     assert comps.backends.get("geometric").plugin == "geometric"
+
+
+def test_config_factory_checks_names_and_keeps_dataclass_defaults():
+    import dataclasses
+
+    from priorpose.plugin import config_factory
+
+    @dataclasses.dataclass(frozen=True)
+    class Cfg:
+        k: int = 3
+        dists: tuple[float, ...] = (0.1, 0.2)
+
+    reg = Registry("refiner")
+    reg.register("c", config_factory(Cfg, lambda context, cfg: cfg))
+    assert reg.get("c").parameters() == ["k", "dists"]
+    assert reg.build("c", {}, BuildContext()) == Cfg()
+    assert reg.build("c", {"dists": [0.5]}, BuildContext()).dists == (0.5,)
+    with pytest.raises(ConfigError, match=r"\['kk'\].*Valid: \['k', 'dists'\]"):
+        reg.build("c", {"kk": 1}, BuildContext())
