@@ -60,3 +60,16 @@ def test_demo_end_to_end(tmp_path, capsys):
     for name in ("overlay.png", "shapes.png"):
         img = np.asarray(Image.open(tmp_path / name))
         assert img.shape == (480, 640, 3) and img.std() > 5
+
+
+def test_eval_mask_perturbation():
+    from priorpose.cli.eval_cmd import _mask_perturbation
+    from priorpose.errors import ConfigError
+
+    m = np.zeros((20, 20), bool)
+    m[5:15, 5:15] = True
+    assert _mask_perturbation("erode:2")(m).sum() == 36
+    assert _mask_perturbation("dilate:1")(m).sum() == 12 * 12 - 4  # cross-shaped structure
+    assert _mask_perturbation(None)(m) is m
+    with pytest.raises(ConfigError, match="erode:N"):
+        _mask_perturbation("blur:3")

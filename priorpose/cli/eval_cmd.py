@@ -36,18 +36,36 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--iou", choices=["official", "exact"], default="official",
                    help="3D IoU variant (default: official, the published numbers' quirk)")
     p.add_argument("--out", type=Path, default=None, help="report folder (metrics.json, ...)")
+    p.add_argument("--mask-perturb", default=None, metavar="erode:N|dilate:N",
+                   help="with --data: erode or dilate every GT mask by N pixels (robustness to "
+                        "imperfect segmentation)")
     p.set_defaults(func=run)
     return p
 
 
+def _mask_perturbation(spec: str | None):
+    """``"erode:N"`` / ``"dilate:N"`` -> a function of a bool mask; None -> identity."""
+    if spec is None:
+        return lambda m: m
+    from scipy import ndimage
+
+    op, _, n = spec.partition(":")
+    if op not in ("erode", "dilate") or not n.isdigit() or int(n) < 1:
+        raise ConfigError(f"--mask-perturb {spec!r} is not valid. Valid: 'erode:N' or "
+                          "'dilate:N' with N >= 1 pixels")
+    fn = ndimage.binary_erosion if op == "erode" else ndimage.binary_dilation
+    return lambda m: fn(m, iterations=int(n))
+
+
 def records_from_dataset(
     data: Path, config: str | Path, checkpoint: Path | None, split: str, limit: int | None,
-    timings: dict | None = None, progress: bool = True,
+    timings: dict | None = None, progress: bool = True, mask_perturb: str | None = None,
 ) -> list:
     """Run the estimator on GT detections (from the instance masks) of every frame.
 
     ``timings``, when given, receives ``ms_per_object`` (wall time of ``predict`` per object)
-    and ``objects``.
+    and ``objects``. ``mask_perturb`` (``"erode:N"`` / ``"dilate:N"``) erodes or dilates every
+    GT mask by N pixels before it reaches the estimator.
     """
     import time
 
@@ -58,6 +76,7 @@ def records_from_dataset(
     from priorpose.estimator import PoseEstimator
     from priorpose.eval.records import EvalRecord
 
+    perturb = _mask_perturbation(mask_perturb)
     estimator = PoseEstimator.from_config(config, checkpoint=checkpoint)
     refs = list_frames(data, split)
     if limit is not None:
@@ -69,7 +88,8 @@ def records_from_dataset(
         objs = [o for o in nf.objects
                 if not getattr(o, "is_distractor", False) and o.category in NOCS_CATEGORIES]
         objs = [o for o in objs if np.any(nf.instance_mask == o.instance_id)]
-        dets = [Detection(nf.instance_mask == o.instance_id, o.category, 1.0) for o in objs]
+        dets = [Detection(perturb(nf.instance_mask == o.instance_id), o.category, 1.0)
+                for o in objs]
         t0 = time.perf_counter()
         preds = estimator.predict(nf.frame, dets) if dets else []
         predict_s += time.perf_counter() - t0
@@ -103,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         if args.config is None:
             raise ConfigError("--data needs --config CFG (and usually --checkpoint C)")
         records = records_from_dataset(args.data, args.config, args.checkpoint, args.split,
-                                       args.limit, timings)
+                                       args.limit, timings, mask_perturb=args.mask_perturb)
         if args.out is not None:
             write_results(records, Path(args.out) / "results")
     if args.limit is not None and args.results is not None:

@@ -23,7 +23,7 @@ from priorpose.core.camera import CameraIntrinsics
 from priorpose.core.prior import NOCS_CATEGORIES
 from priorpose.data import safe_pickle
 from priorpose.data.nocs_format import write_frame
-from priorpose.errors import DatasetError
+from priorpose.errors import DatasetError, InvalidInputError
 
 __all__ = ["GENERATOR_VERSION", "GenerationConfig", "frame_seed", "frame_prefix", "generate"]
 
@@ -58,7 +58,8 @@ class GenerationConfig:
         n_objects: inclusive range of category objects per scene.
         n_distractors: inclusive range of distractors per scene.
         categories: categories to draw from.
-        noise: depth noise on (the default :class:`priorpose.synth.DepthNoise`) or off.
+        noise: the depth noise: True or ``"default"`` (:class:`priorpose.synth.DepthNoise`),
+            False or ``"none"`` (exact depth), ``"heavy"`` (:meth:`DepthNoise.heavy`).
     """
 
     split: str
@@ -68,7 +69,20 @@ class GenerationConfig:
     n_objects: tuple[int, int] = (1, 6)
     n_distractors: tuple[int, int] = (0, 2)
     categories: tuple[str, ...] = NOCS_CATEGORIES
-    noise: bool = True
+    noise: bool | str = True
+
+    def __post_init__(self) -> None:
+        if self.noise not in (True, False, "default", "none", "heavy"):
+            raise InvalidInputError(f"noise {self.noise!r} is not valid. "
+                                    "Valid: [True, False, 'default', 'none', 'heavy']")
+
+    def depth_noise(self):
+        """The :class:`~priorpose.synth.DepthNoise` of this recipe (None: exact depth)."""
+        from priorpose.synth import DepthNoise
+
+        if self.noise in (False, "none"):
+            return None
+        return DepthNoise.heavy() if self.noise == "heavy" else DepthNoise()
 
     def recipe(self) -> dict[str, Any]:
         d = asdict(self)
@@ -79,13 +93,13 @@ class GenerationConfig:
 
 
 def _render_one(args: tuple[GenerationConfig, str, int]) -> int:
-    from priorpose.synth import DepthNoise, render_scene, sample_scene
+    from priorpose.synth import render_scene, sample_scene
 
     cfg, split_dir, index = args
     s = frame_seed(cfg.seed, cfg.split, index)
     scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
                          n_distractors=cfg.n_distractors, categories=cfg.categories)
-    rendered = render_scene(scene, DepthNoise() if cfg.noise else None, nthreads=1)
+    rendered = render_scene(scene, cfg.depth_noise(), nthreads=1)
     write_frame(split_dir, frame_prefix(index), rendered)
     return index
 
