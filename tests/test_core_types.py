@@ -123,6 +123,7 @@ def test_prior_io_and_symmetry(tmp_path):
     np.testing.assert_allclose(G[:, :, 1], np.tile([0, 1, 0], (8, 1)), atol=1e-12)
     assert CategoryPrior.load_all(tmp_path)["can"].points.shape == (64, 3)
     assert p.resampled(16).shape == (16, 3) and p.resampled(100).shape == (100, 3)
+    assert p.resampled(16) is p.resampled(16) and not p.resampled(16).flags.writeable  # cached
     stacked = np.random.default_rng(1).normal(size=(6, 32, 3))
     np.save(tmp_path / "mean.npy", stacked)
     mug = CategoryPrior.load(tmp_path / "mean.npy", "mug")

@@ -10,10 +10,15 @@ from priorpose.backends.base import ObservationBatch
 from priorpose.core import CameraIntrinsics, CategoryPrior, Detection, ObjectPose, RGBDFrame
 from priorpose.core.pose import PoseStatus
 from priorpose.core.prior import default_symmetry
-from priorpose.geometry import geodesic_angle_deg, rotation_about_axis, y_axis_angle_deg
+from priorpose.geometry import (
+    closest_rotation_about_y,
+    geodesic_angle_deg,
+    rotation_about_axis,
+    y_axis_angle_deg,
+)
 from priorpose.observation import ObjectObservation
 from priorpose.plugin import BuildContext, Registry
-from priorpose.refine import IcpRefiner, IcpRefinerConfig, closest_rotation_about_y
+from priorpose.refine import IcpRefiner, IcpRefinerConfig
 from priorpose.refine.plugin import build_icp_refiner, priorpose_register_refiners
 from priorpose.synth.meshes import generate_instance
 
@@ -238,8 +243,7 @@ def test_prior_mismatch_tilt_is_not_accepted_by_default():
 
 
 def test_fit_similarity_about_axis_is_the_constrained_minimiser():
-    from priorpose.geometry import umeyama
-    from priorpose.refine import fit_similarity_about_axis
+    from priorpose.geometry import fit_similarity_about_axis, umeyama
 
     rng = np.random.default_rng(4)
     x = rng.normal(size=(50, 3))

@@ -107,18 +107,30 @@ class CategoryPrior:
         if not np.all(np.isfinite(pts)):
             raise InvalidInputError(f"prior of {self.category!r} has non-finite points")
         object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "_resampled", {})
 
     def resampled(self, n: int, seed: int = 0) -> np.ndarray:
-        """``(n, 3)`` points: a deterministic farthest-point subset or an upsample with repeats."""
+        """``(n, 3)`` points: a deterministic farthest-point subset or an upsample with repeats.
+
+        Computed once per ``(n, seed)`` and cached (the result is read-only): backends call it
+        for every object of every frame.
+        """
         from priorpose.geometry.sampling import farthest_point_sampling
 
-        if n == len(self.points):
-            return self.points
-        if n < len(self.points):
-            return self.points[farthest_point_sampling(self.points, n, seed=seed)]
-        rng = np.random.default_rng(seed)
-        extra = rng.choice(len(self.points), n - len(self.points), replace=True)
-        return np.concatenate([self.points, self.points[extra]], 0)
+        cache: dict[tuple[int, int], np.ndarray] = self._resampled  # type: ignore[attr-defined]
+        key = (int(n), int(seed))
+        if key not in cache:
+            if n == len(self.points):
+                out = self.points.copy()
+            elif n < len(self.points):
+                out = self.points[farthest_point_sampling(self.points, n, seed=seed)]
+            else:
+                rng = np.random.default_rng(seed)
+                extra = rng.choice(len(self.points), n - len(self.points), replace=True)
+                out = np.concatenate([self.points, self.points[extra]], 0)
+            out.flags.writeable = False
+            cache[key] = out
+        return cache[key]
 
     def save(self, path: str | Path) -> None:
         """Write an ``.npz`` (atomically: temp file then rename)."""

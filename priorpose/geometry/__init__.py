@@ -1,6 +1,12 @@
 """Geometry helpers shared by backends, data, evaluation and grasping (numpy, float64)."""
 
 from priorpose.geometry.pose_error import PoseError, pose_error
+from priorpose.geometry.pose_update import (
+    closest_rotation_about_y,
+    fit_similarity_about_axis,
+    invert_similarity,
+    split_similarity,
+)
 from priorpose.geometry.rotations import (
     geodesic_angle_deg,
     random_rotation,
@@ -11,6 +17,10 @@ from priorpose.geometry.sampling import farthest_point_sampling
 from priorpose.geometry.similarity import SimilarityTransform, umeyama
 
 __all__ = [
+    "closest_rotation_about_y",
+    "fit_similarity_about_axis",
+    "invert_similarity",
+    "split_similarity",
     "PoseError",
     "pose_error",
     "farthest_point_sampling",

@@ -9,7 +9,7 @@ every observed point looks for a model point, not the other way round.
 
 The result ``T`` maps observed points onto the model; the object is moved by its inverse
 ``p -> a A p + b``, so the pose becomes ``R' = A R``, ``t' = a A t + b``, ``s' = a s``
-(see :mod:`priorpose.refine.update`). Objects symmetric about canonical y keep the rotation about
+(see :mod:`priorpose.geometry.pose_update`). Objects symmetric about canonical y keep the rotation about
 y closest to the input rotation.
 
 What may change (``rotation``, ``with_scale``): by default the translation only
@@ -21,7 +21,7 @@ improve while the pose gets worse; the shipped PriorPose model's reconstruction 
 accurate enough either (full ICP lowered its 10deg2cm by 1.9 points; measured in
 docs/refinement.md), hence the translation-only default. Restricted updates keep Open3D's
 correspondences and re-solve the allowed part in closed form
-(:func:`~priorpose.refine.update.fit_similarity_about_axis`).
+(:func:`~priorpose.geometry.pose_update.fit_similarity_about_axis`).
 
 Acceptance (both poses measured the same way, on the cleaned observed points, with one metric
 correspondence threshold taken from the input pose's size): the refined pose is kept only when
@@ -46,7 +46,7 @@ from priorpose.core.pose import ObjectPose
 from priorpose.core.prior import CategoryPrior
 from priorpose.errors import ConfigError
 from priorpose.geometry import geodesic_angle_deg
-from priorpose.refine.update import (
+from priorpose.geometry.pose_update import (
     closest_rotation_about_y,
     fit_similarity_about_axis,
     invert_similarity,
@@ -88,7 +88,7 @@ class IcpRefinerConfig:
             ``continuous_y`` symmetric categories), so the y axis is kept; ``"none"``: rotation
             kept. Restricted modes run the same Open3D ICP for the correspondences, then re-solve
             (turn about y,) translation and scale in closed form on them
-            (:func:`~priorpose.refine.update.fit_similarity_about_axis`), re-associating up to
+            (:func:`~priorpose.geometry.pose_update.fit_similarity_about_axis`), re-associating up to
             ``iterations`` times. ``"auto"``: ``"full"`` when the pose carries the instance's
             shape (``extras["model_points"]``), else ``"none"`` -- against the category prior
             (a mean shape) a free rotation tilts the object to fit the shape mismatch, and even a

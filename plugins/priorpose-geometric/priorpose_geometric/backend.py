@@ -36,9 +36,13 @@ import open3d as o3d
 from priorpose.backends.base import Backend, ObservationBatch
 from priorpose.core import CategoryPrior, Detection, ObjectPose, PoseStatus, RGBDFrame
 from priorpose.errors import ConfigError
-from priorpose.geometry import rotation_about_axis
+from priorpose.geometry import (
+    closest_rotation_about_y,
+    invert_similarity,
+    rotation_about_axis,
+    split_similarity,
+)
 from priorpose.observation import ObjectObservation
-from priorpose.refine import closest_rotation_about_y, invert_similarity, split_similarity
 from scipy.spatial.transform import Rotation
 
 from priorpose_geometric.support import SupportPlane, estimate_support_plane

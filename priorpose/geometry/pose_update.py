@@ -1,4 +1,4 @@
-"""Pose updates shared by refiners and registration-based backends.
+"""Pose updates shared by refiners and registration-based backends (similarity algebra).
 
 Convention: a pose maps NOCS points to the camera as ``p_cam = ||s|| R p_nocs + t``. A
 similarity ``p -> a A p + b`` applied to the posed object in the camera frame gives the pose
@@ -11,7 +11,7 @@ import numpy as np
 
 from priorpose.checks import check_shape
 from priorpose.errors import InvalidInputError
-from priorpose.geometry import rotation_about_axis
+from priorpose.geometry.rotations import rotation_about_axis
 
 __all__ = ["split_similarity", "invert_similarity", "closest_rotation_about_y", "fit_similarity_about_axis"]
 
@@ -60,7 +60,7 @@ def closest_rotation_about_y(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     The y axis ``R[:, 1]`` is unchanged.
 
     >>> import numpy as np
-    >>> from priorpose.geometry import rotation_about_axis
+    >>> from priorpose.geometry.rotations import rotation_about_axis
     >>> R = rotation_about_axis("y", 1.0)
     >>> bool(np.allclose(closest_rotation_about_y(R, np.eye(3)), np.eye(3)))
     True
@@ -91,7 +91,7 @@ def fit_similarity_about_axis(src: np.ndarray, dst: np.ndarray, axis: np.ndarray
         ``(Q (3, 3), c, d (3,))``, the same split as :func:`split_similarity`.
 
     >>> import numpy as np
-    >>> from priorpose.geometry import rotation_about_axis
+    >>> from priorpose.geometry.rotations import rotation_about_axis
     >>> x = np.random.default_rng(0).normal(size=(20, 3))
     >>> Q, c, d = fit_similarity_about_axis(x, 2 * x @ rotation_about_axis("y", 0.3).T + 1, [0, 1, 0])
     >>> bool(np.allclose(Q, rotation_about_axis("y", 0.3))), round(c, 6), d.round(6).tolist()
