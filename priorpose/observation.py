@@ -61,6 +61,7 @@ def extract_observation(
     crop_size: int = 224,
     rng: np.random.Generator | None = None,
     min_points: int = 32,
+    outlier_factor: float | None = None,
 ) -> ObjectObservation | None:
     """Sample ``n_points`` masked depth pixels and crop the colour image.
 
@@ -74,6 +75,12 @@ def extract_observation(
         crop_size: side S of the resized crop.
         rng: random generator (a fixed default seed when None, for deterministic inference).
         min_points: fewer valid pixels than this returns None.
+        outlier_factor: drop masked pixels whose 3D point lies farther from the points' median
+            than this times their median distance to it: a mask that bleeds over the object's
+            silhouette picks up background depth far behind the object, which throws the
+            network's centring and scale normalisation off. True object points stay within
+            about 2x the median distance for compact and elongated shapes alike. None keeps
+            every masked pixel.
 
     Returns:
         The observation, or None when fewer than ``min_points`` pixels have valid depth.
@@ -85,6 +92,9 @@ def extract_observation(
     rng = rng if rng is not None else np.random.default_rng(0)
     valid = mask & np.isfinite(depth) & (depth > 0)
     vs, us = np.nonzero(valid)
+    if outlier_factor is not None and vs.size >= max(min_points, 1):
+        keep = _inliers(intrinsics.backproject(us, vs, depth[vs, us]), outlier_factor)
+        vs, us = vs[keep], us[keep]
     n_valid = int(vs.size)
     if n_valid < max(min_points, 1):
         return None
@@ -109,3 +119,10 @@ def extract_observation(
         window=window,
         n_valid=n_valid,
     )
+
+
+def _inliers(points: np.ndarray, factor: float) -> np.ndarray:
+    """``(N,)`` bool: points within ``factor`` x the median distance of the per-axis median."""
+    centre = np.median(points, axis=0)
+    d = np.linalg.norm(points - centre, axis=1)
+    return d <= factor * max(float(np.median(d)), 1e-6)

@@ -102,3 +102,65 @@ def test_symmetric_labels_are_canonical(root):
 def test_small_objects_are_skipped_with_a_count(root):
     ds = ObjectSampleDataset(root, priors=_priors(), min_points=10**6)
     assert len(ds) == 0 and ds.skipped["fewer than 1000000 points"] == 4
+
+
+def test_frame_groups_name_each_items_frame_and_the_index_is_reused(root):
+    from priorpose.data import samples
+
+    samples._INDEX_CACHE.clear()
+    ds = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32, min_points=16)
+    assert ds.frame_groups() == [0, 0, 1, 1]  # two objects in each of the two frames
+    assert [it.ref for it in ds.items[:2]] == [ds.items[0].ref] * 2
+    assert len(samples._INDEX_CACHE) == 1
+    again = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32, min_points=16)
+    assert again.items == ds.items and len(samples._INDEX_CACHE) == 1
+    # a different filter is indexed anew, and skip counts come back from the cache too
+    strict = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32,
+                                 min_points=10**6)
+    assert len(strict) == 0 and sum(strict.skipped.values()) == 4
+    assert len(samples._INDEX_CACHE) == 2
+    ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32, min_points=10**6)
+    assert sum(strict.skipped.values()) == 4  # the cached counter is not mutated by reuse
+
+
+def test_read_frame_without_coord_skips_the_nocs_map_only(root):
+    ref = nf.list_frames(root / "train")[0]
+    full, light = nf.read_frame(ref), nf.read_frame(ref, with_coord=False)
+    assert full.nocs_map is not None and light.nocs_map is None
+    assert [o.instance_id for o in light.objects] == [o.instance_id for o in full.objects]
+    np.testing.assert_array_equal(light.frame.depth, full.frame.depth)
+    np.testing.assert_array_equal(light.instance_mask, full.instance_mask)
+
+
+def test_mask_augmentation_dilates_or_erodes_and_is_off_by_default():
+    mask = np.zeros((40, 40), bool)
+    mask[10:30, 12:28] = True
+    rng = np.random.default_rng(0)
+    assert Augment().mask(mask, rng) is mask
+    state = rng.bit_generator.state
+    Augment(mask_prob=0.0, mask_dilate_px=3).mask(mask, rng)
+    assert rng.bit_generator.state == state  # disabled: no random draw (old runs resume)
+    grown = Augment(mask_prob=1.0, mask_dilate_px=3).mask(mask, rng)
+    assert grown.sum() > mask.sum() and grown[mask].all()
+    assert not grown[:6].any()  # at most 3 px
+    shrunk = Augment(mask_prob=1.0, mask_erode_px=2).mask(mask, rng)
+    assert shrunk.sum() < mask.sum() and mask[shrunk].all()
+    tiny = np.zeros((40, 40), bool)
+    tiny[5:8, 5:8] = True
+    assert Augment(mask_prob=1.0, mask_erode_px=2).mask(tiny, rng) is tiny  # would vanish
+    sizes = {int(Augment(mask_prob=1.0, mask_dilate_px=2, mask_erode_px=2).mask(mask, rng).sum())
+             for _ in range(20)}
+    assert min(sizes) < mask.sum() < max(sizes)  # both directions drawn
+
+
+def test_dataset_with_mask_augmentation_keeps_exact_pose_labels(root):
+    aug = Augment(mask_prob=1.0, mask_dilate_px=2, rotation_deg=0, translation_m=0,
+                  scale_range=(1, 1), jitter_sigma=0)
+    ds = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32, min_points=16,
+                             augment=aug)
+    plain = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32,
+                                min_points=16)
+    it, ref = ds[0], plain[0]
+    torch.testing.assert_close(it["rotation"], ref["rotation"])
+    torch.testing.assert_close(it["translation"], ref["translation"])
+    torch.testing.assert_close(_reconstruct(it), it["points"].double(), atol=1e-5, rtol=0)

@@ -117,6 +117,10 @@ def test_config_errors(prior_dir, tmp_path):
         _est(prior_dir, backend={"name": "centroid", "fail_onn": 1})
     with pytest.raises(ConfigError, match="n_points"):
         _est(prior_dir, n_points=0)
+    with pytest.raises(ConfigError, match="outlier_factor"):
+        _est(prior_dir, outlier_factor=0.5)
+    with pytest.raises(ConfigError, match="outlier_factor"):
+        _est(prior_dir, outlier_factor="3")
     with pytest.raises(UnknownNameError, match="preset 'nosuch'"):
         load_config("nosuch")
     assert "default" in available_presets()

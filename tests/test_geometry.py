@@ -72,3 +72,25 @@ def test_observation_points_and_crop_indices():
     assert extract_observation(color, depth, K, few, min_points=10) is None
     o2 = extract_observation(color, depth, K, few, n_points=16, min_points=5)
     assert o2 is not None and o2.points.shape == (16, 3) and o2.n_valid == 5
+
+
+def test_outlier_removal_drops_background_bleed_and_keeps_the_object():
+    K = CameraIntrinsics(100, 100, 49.5, 39.5, 100, 80)
+    depth = np.full((80, 100), 0.9, np.float32)  # background 40 cm behind the object
+    obj = np.zeros((80, 100), bool)
+    obj[30:50, 40:70] = True
+    depth[obj] = 0.5
+    bled = np.zeros_like(obj)
+    bled[27:53, 37:73] = True  # a mask dilated by 3 px onto the background
+    color = np.zeros((80, 100, 3), np.uint8)
+    raw = extract_observation(color, depth, K, bled, n_points=300, crop_size=40)
+    clean = extract_observation(color, depth, K, bled, n_points=300, crop_size=40,
+                                outlier_factor=3.0)
+    assert raw is not None and clean is not None
+    assert (raw.points[:, 2] > 0.8).any() and raw.n_valid == bled.sum()
+    np.testing.assert_allclose(clean.points[:, 2], 0.5)
+    assert clean.n_valid == obj.sum()
+    # an exact mask loses nothing
+    exact = extract_observation(color, depth, K, obj, n_points=300, crop_size=40,
+                                outlier_factor=3.0)
+    assert exact is not None and exact.n_valid == obj.sum()

@@ -80,6 +80,41 @@ def test_sampler_is_a_function_of_seed_and_epoch_and_shards_disjointly():
     assert not set(sum(s0.batches(0), [])) & set(sum(s1.batches(0), []))
 
 
+def test_grouped_sampler_keeps_each_group_together_and_covers_every_item():
+    groups = [0, 0, 0, 1, 1, 2, 3, 3, 3, 4, 5, 5]  # e.g. the frame of each object
+    s = SeededShardSampler(12, 4, 7, groups=groups)
+    assert s.batches(0) == SeededShardSampler(12, 4, 7, groups=groups).batches(0)
+    order = sum(s.batches(0), [])
+    assert sorted(order) == list(range(12))
+    # the group ids along the epoch change only at group boundaries (each group contiguous)
+    seq = [groups[i] for i in order]
+    runs = [g for k, g in enumerate(seq) if k == 0 or g != seq[k - 1]]
+    assert sorted(runs) == sorted(set(groups))
+    assert s.batches(0) != s.batches(1)
+    # two ranks get disjoint contiguous shares of the same epoch order
+    r0 = sum(SeededShardSampler(12, 3, 7, 0, 2, groups=groups).batches(0), [])
+    r1 = sum(SeededShardSampler(12, 3, 7, 1, 2, groups=groups).batches(0), [])
+    assert not set(r0) & set(r1) and len(r0) == len(r1) == 6
+    with pytest.raises(ValueError, match="groups has 3 entries"):
+        SeededShardSampler(12, 4, 7, groups=[0, 1, 2])
+
+
+def test_group_by_frame_needs_a_dataset_that_names_its_frames(tmp_path):
+    cfg = RunConfig.from_dict({**_config().to_dict(), "data": {"group_by_frame": True}})
+    with pytest.raises(ConfigError, match="frame_groups"):
+        _trainer(tmp_path / "run", cfg)
+
+
+def test_a_run_made_before_a_config_key_existed_still_resumes(tmp_path):
+    tr = _trainer(tmp_path / "run", _config())
+    stored = tr.config_dict
+    old = {**stored, "data": {k: v for k, v in stored["data"].items() if k != "group_by_frame"}}
+    tr._check_resumable(old)  # the missing key reads as its default: no error
+    changed = {**stored, "data": {**stored["data"], "group_by_frame": True}}
+    with pytest.raises(ConfigError, match="data.group_by_frame"):
+        tr._check_resumable(changed)
+
+
 def test_resume_gives_the_same_weights_as_an_uninterrupted_run(tmp_path):
     full = _trainer(tmp_path / "full", _config())
     res = full.fit()

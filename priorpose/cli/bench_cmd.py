@@ -1,4 +1,5 @@
-"""``priorpose bench [model|fusion|all]``: CPU latency, training throughput, fusion scaling.
+"""``priorpose bench [model|fusion|all|ablation]``: CPU latency, training throughput, fusion
+scaling, and the paper's ablation tables end to end.
 
 - ``model``: forward latency per object (B=1) and per batch of 8, and training samples/s
   (forward + loss + backward + AdamW step, batch 8), for the ``cpu-small`` and ``paper``
@@ -10,6 +11,11 @@
   ``VmHWM - VmRSS`` of ``/proc/self/status``; each configuration in a fresh subprocess. CPU
   attention runs through ``scaled_dot_product_attention``, whose CPU kernel works in blocks, so
   dense fusion's cost shows in time more than in memory.
+- ``ablation``: train every variant of the paper's Tables 6-8 on SynthNOCS with one budget,
+  evaluate each on the test split and write ``RUNS/summary.json`` and ``RUNS/tables.md``
+  (:mod:`priorpose.experiments.ablation`; resumable, finished variants are not rerun)::
+
+      priorpose bench ablation --tables A,B,C --steps 600 --jobs 2 --data data/synthnocs
 """
 
 from __future__ import annotations
@@ -176,8 +182,26 @@ def _table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _run_ablation(args: argparse.Namespace) -> int:
+    from priorpose.experiments.ablation import AblationSettings, format_tables, run_ablation
+
+    tables = [t.strip().upper() for t in args.tables.split(",") if t.strip()]
+    settings = AblationSettings(data=args.data, out=args.runs, steps=args.steps,
+                                batch_size=args.batch_size, limit=args.limit,
+                                threads=args.threads_per_job, extra=tuple(args.overrides))
+    seeds = [int(x) for x in args.seeds.split(",")]
+    full_seeds = [int(x) for x in args.full_seeds.split(",")] if args.full_seeds else []
+    summary = run_ablation(tables, settings, seeds, full_seeds, jobs=args.jobs)
+    print(format_tables(summary, tables))
+    print(f"wrote {Path(args.runs) / 'summary.json'} and {Path(args.runs) / 'tables.md'}")
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     import torch
+
+    if args.what == "ablation":
+        return _run_ablation(args)
 
     torch.set_num_threads(args.threads)
     result: dict[str, Any] = {"threads": args.threads, "torch": torch.__version__}
@@ -199,10 +223,25 @@ def register(subparsers) -> None:
     """Add ``priorpose bench`` to the CLI."""
     p = subparsers.add_parser("bench", help="CPU latency / throughput / fusion benchmarks",
                               description=__doc__.split("\n\n")[0])
-    p.add_argument("what", nargs="?", choices=("model", "fusion", "all"), default="all")
+    p.add_argument("what", nargs="?", choices=("model", "fusion", "all", "ablation"),
+                   default="all")
     p.add_argument("--presets", default="cpu-small,paper")
     p.add_argument("--tokens", default=",".join(map(str, TOKENS)))
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default="outputs/bench.json")
+    a = p.add_argument_group("ablation")
+    a.add_argument("--tables", default="A,B,C", help="tables to build, from A, B, C")
+    a.add_argument("--data", default="data/synthnocs",
+                   help="SynthNOCS root with train/ (val/) test/ splits")
+    a.add_argument("--runs", default="runs/ablation", help="folder of the variants' runs")
+    a.add_argument("--steps", type=int, default=600, help="training steps of every variant")
+    a.add_argument("--batch-size", type=int, default=16)
+    a.add_argument("--seeds", default="0", help="seeds of every variant (comma list)")
+    a.add_argument("--full-seeds", default="0,1", help="seeds of the full model (noise)")
+    a.add_argument("--jobs", type=int, default=1, help="variants trained at once")
+    a.add_argument("--threads-per-job", type=int, default=1)
+    a.add_argument("--limit", type=int, default=None, help="evaluate the first N test frames")
+    a.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="training-config override applied to every variant (repeatable)")
     p.set_defaults(func=_run)

@@ -2,12 +2,17 @@
 
     priorpose eval --results FILE_OR_DIR [--iou official|exact] [--out REPORT_DIR]
     priorpose eval --data DIR --config CFG [--checkpoint C] [--out DIR] [--split test]
-                   [--limit N] [--iou official|exact]
+                   [--limit N] [--iou official|exact] [--bins NAME:EDGES ...]
+
+``--bins visibility:0,0.4,0.7,1.01`` / ``--bins distance:0,0.6,0.8,10`` (repeatable, with
+--data) also score the objects split by visible fraction or camera distance (m), bins
+``[lo, hi)``; see docs/evaluation.md.
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +44,11 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--mask-perturb", default=None, metavar="erode:N|dilate:N",
                    help="with --data: erode or dilate every GT mask by N pixels (robustness to "
                         "imperfect segmentation)")
+    p.add_argument("--bins", action="append", default=None, metavar="NAME:EDGES",
+                   help="with --data: also score per bin of a per-object attribute, NAME one of "
+                        "visibility (visible fraction of the in-image silhouette), distance "
+                        "(||t||, m); EDGES comma-separated, bins [lo, hi); repeatable, e.g. "
+                        "visibility:0,0.4,0.7,1.01 distance:0,0.6,0.8,10")
     p.set_defaults(func=run)
     return p
 
@@ -60,12 +70,20 @@ def _mask_perturbation(spec: str | None):
 def records_from_dataset(
     data: Path, config: str | Path, checkpoint: Path | None, split: str, limit: int | None,
     timings: dict | None = None, progress: bool = True, mask_perturb: str | None = None,
+    attributes: dict | None = None, attribute_names: Sequence[str] = ("visibility", "distance"),
 ) -> list:
     """Run the estimator on GT detections (from the instance masks) of every frame.
 
     ``timings``, when given, receives ``ms_per_object`` (wall time of ``predict`` per object)
     and ``objects``. ``mask_perturb`` (``"erode:N"`` / ``"dilate:N"``) erodes or dilates every
     GT mask by N pixels before it reaches the estimator.
+
+    ``attributes``, when given, receives per record (same order as the returned list): for each
+    name in ``attribute_names`` (:data:`priorpose.eval.difficulty.ATTRIBUTES`), a ``(K,)`` array
+    of that attribute of the record's GT objects (computed on the unperturbed GT masks); and
+    ``"pred_gt_index"``, a ``(P,)`` int array, the GT object each prediction was made from.
+    Predictions are one per GT mask, in order, except failures without a NOCS category, which
+    :meth:`EvalRecord.from_poses` drops (cannot happen with GT categories); the index says which.
     """
     import time
 
@@ -77,6 +95,14 @@ def records_from_dataset(
     from priorpose.eval.records import EvalRecord
 
     perturb = _mask_perturbation(mask_perturb)
+    if attributes is not None:
+        from priorpose.eval.difficulty import ATTRIBUTES, object_attributes
+
+        bad = [n for n in attribute_names if n not in ATTRIBUTES]
+        if bad:
+            raise ConfigError(f"attributes {bad} are not valid. Valid: {list(ATTRIBUTES)}")
+        for name in (*attribute_names, "pred_gt_index"):
+            attributes.setdefault(name, [])
     estimator = PoseEstimator.from_config(config, checkpoint=checkpoint)
     refs = list_frames(data, split)
     if limit is not None:
@@ -102,6 +128,15 @@ def records_from_dataset(
         gt_ext = np.array([np.asarray(o.size) / o.scale for o in objs]).reshape(-1, 3)
         hv = np.array([int(bool(o.handle_visible)) for o in objs], dtype=np.int32)
         pred_rec = EvalRecord.from_poses(str(getattr(ref, "name", i)), [], preds)
+        if attributes is not None:
+            for name, values in object_attributes(nf, objs, attribute_names).items():
+                attributes[name].append(values)
+            # the predictions from_poses keeps, in order (its filter): one per GT mask
+            kept = [k for k, p in enumerate(preds) if p.ok or p.category in NOCS_CATEGORIES]
+            if len(preds) != len(objs) or len(kept) != len(pred_rec.pred_class_ids):
+                raise RuntimeError(f"{pred_rec.image_id}: {len(preds)} predictions for "
+                                   f"{len(objs)} GT masks; expected one per mask, in order")
+            attributes["pred_gt_index"].append(np.array(kept, dtype=np.int64))
         records.append(EvalRecord(
             pred_rec.image_id, gt_ids, gt_sRT, gt_ext, hv, pred_rec.pred_class_ids,
             pred_rec.pred_sRT, pred_rec.pred_scales, pred_rec.pred_scores,
@@ -115,15 +150,24 @@ def records_from_dataset(
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``priorpose eval``; prints the table, writes the report if ``--out``."""
     from priorpose.eval import evaluate, format_table, read_results, write_report, write_results
+    from priorpose.eval.difficulty import parse_bins
 
     timings: dict = {}
+    binnings = [parse_bins(spec) for spec in (getattr(args, "bins", None) or [])]
+    attributes: dict | None = None
     if args.results is not None:
+        if binnings:
+            raise ConfigError("--bins needs --data (the per-object attributes come from the "
+                              "dataset's masks, poses and models), not --results")
         records = read_results(args.results)
     else:
         if args.config is None:
             raise ConfigError("--data needs --config CFG (and usually --checkpoint C)")
+        names = tuple(dict.fromkeys(b.name for b in binnings))
+        attributes = {} if binnings else None
         records = records_from_dataset(args.data, args.config, args.checkpoint, args.split,
-                                       args.limit, timings, mask_perturb=args.mask_perturb)
+                                       args.limit, timings, mask_perturb=args.mask_perturb,
+                                       attributes=attributes, attribute_names=names)
         if args.out is not None:
             write_results(records, Path(args.out) / "results")
     if args.limit is not None and args.results is not None:
@@ -136,7 +180,31 @@ def run(args: argparse.Namespace) -> int:
     if timings:
         print(f"{timings['ms_per_object']:.1f} ms per object (predict wall time, "
               f"{timings['objects']} objects)")
+    bins_json = _print_bins(records, binnings, attributes, args.iou) if binnings else None
     if args.out is not None:
         paths = write_report(result, args.out, companion, timings)
-        print(f"report written to {Path(args.out)} ({', '.join(p.name for p in paths.values())})")
+        names = [p.name for p in paths.values()]
+        if bins_json is not None:
+            import json
+
+            bins_path = Path(args.out) / "bins.json"
+            bins_path.write_text(json.dumps(bins_json, indent=2) + "\n")
+            names.append(bins_path.name)
+        print(f"report written to {Path(args.out)} ({', '.join(names)})")
     return 0
+
+
+def _print_bins(records: list, binnings: list, attributes: dict | None, iou: str) -> list:
+    """Print one table per binning; returns their JSON (``bins.json``)."""
+    from priorpose.eval.difficulty import bins_dict, count_unbinned, evaluate_bins, format_bins_table
+
+    assert attributes is not None
+    out = []
+    for binning in binnings:
+        values = attributes[binning.name]
+        results = evaluate_bins(records, values, binning, attributes["pred_gt_index"], iou=iou)
+        n_out = count_unbinned(values, binning)
+        print()
+        print(format_bins_table(binning, results, n_out))
+        out.append(bins_dict(binning, results, n_out))
+    return out

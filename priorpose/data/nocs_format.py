@@ -507,7 +507,8 @@ def _fit_pose(nocs: np.ndarray, depth: np.ndarray, mask: np.ndarray, cam: Camera
 
 
 def read_frame(
-    ref: FrameRef, with_models: bool = True, fit_missing_poses: bool = False
+    ref: FrameRef, with_models: bool = True, fit_missing_poses: bool = False,
+    with_coord: bool = True,
 ) -> NocsFrame:
     """Read one frame.
 
@@ -518,6 +519,9 @@ def read_frame(
             has no ``size``).
         fit_missing_poses: for frames without ``_label.pkl``, estimate each object's pose by a
             similarity fit (Umeyama) of its coord-map NOCS to its depth points.
+        with_coord: decode ``coord.png`` into ``nocs_map`` (about a third of the read time;
+            training computes NOCS labels from the poses and turns it off). Implied by
+            ``fit_missing_poses``.
 
     Raises:
         DatasetError: a file is missing, unreadable or inconsistent (the message names it).
@@ -539,7 +543,7 @@ def read_frame(
         raise DatasetError(f"{ref.prefix}: {e}") from e
     coord_path = ref.path("coord.png")
     nocs_map = None
-    if coord_path.is_file():
+    if (with_coord or fit_missing_poses) and coord_path.is_file():
         c = _open_image(coord_path, "NOCS coord PNG")
         if c.ndim != 3 or c.shape[:2] != (H, W):
             raise DatasetError(f"{coord_path}: expected an RGB image of {W}x{H}, got {c.shape}")

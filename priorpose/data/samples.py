@@ -71,6 +71,13 @@ class Augment:
         scale_range: range of each of ``k``'s components.
         jitter_sigma, jitter_clip: point noise ``clip(sigma * randn, +-clip)`` (m).
         brightness, contrast, saturation: colour factors uniform in ``1 +- value``.
+        mask_prob: probability that an item's instance mask is perturbed before the points
+            are sampled (0 keeps the exact mask), to make the network robust to predicted
+            masks, which bleed onto the background or miss the object's rim.
+        mask_dilate_px, mask_erode_px: a perturbed mask is dilated by 1..``mask_dilate_px``
+            or eroded by 1..``mask_erode_px`` pixels (each half of the time when both > 0).
+            The labels are unchanged: the pose is still the object's, and the NOCS label of a
+            background point is where it lies in the object's frame.
     """
 
     rotation_deg: float = 20.0
@@ -81,6 +88,29 @@ class Augment:
     brightness: float = 0.2
     contrast: float = 0.2
     saturation: float = 0.3
+    mask_prob: float = 0.0
+    mask_dilate_px: int = 0
+    mask_erode_px: int = 0
+
+    def mask(self, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Perturb an ``(H, W)`` bool mask (see the attributes); no draw when ``mask_prob`` is 0.
+
+        An erosion that would leave fewer than a quarter of the pixels is not applied.
+        """
+        if self.mask_prob <= 0 or (self.mask_dilate_px <= 0 and self.mask_erode_px <= 0):
+            return mask
+        if rng.uniform() >= self.mask_prob:
+            return mask
+        from scipy import ndimage
+
+        ops = [op for op, n in (("dilate", self.mask_dilate_px), ("erode", self.mask_erode_px))
+               if n > 0]
+        op = ops[int(rng.integers(len(ops)))]
+        n = int(rng.integers(1, (self.mask_dilate_px if op == "dilate" else self.mask_erode_px) + 1))
+        if op == "dilate":
+            return ndimage.binary_dilation(mask, iterations=n)
+        out = ndimage.binary_erosion(mask, iterations=n)
+        return out if out.sum() * 4 >= mask.sum() else mask
 
     def geometry(self, s: dict[str, np.ndarray], rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Transform ``points, rotation, translation, size, scale, nocs, model`` (numpy)."""
@@ -120,6 +150,12 @@ class Augment:
         return x[0].clamp(0, 1)
 
 
+#: per-process index of each (root, subset, categories, min_points, frame list): reading every
+#: frame to index it takes ~20 ms per frame, paid once per process (ablations train many
+#: variants on one dataset). Files rewritten in place under the same names are not noticed.
+_INDEX_CACHE: dict[tuple, tuple[list, Counter]] = {}
+
+
 @dataclass(frozen=True)
 class _Item:
     ref: FrameRef
@@ -142,6 +178,8 @@ class ObjectSampleDataset(Dataset):
         min_points: objects with fewer valid masked depth pixels are skipped (counted in
             :attr:`skipped`).
         augment: an :class:`Augment`, or None for deterministic items.
+        outlier_factor: passed to :func:`~priorpose.observation.extract_observation` (None
+            keeps every masked pixel); use the value inference will use.
         canonicalize_symmetric: canonicalize symmetric categories' rotation labels about y.
         seed: base seed of the per-item random draws.
 
@@ -165,6 +203,7 @@ class ObjectSampleDataset(Dataset):
         augment: Augment | None = None,
         canonicalize_symmetric: bool = True,
         seed: int = 0,
+        outlier_factor: float | None = None,
     ):
         if priors is None:
             from priorpose.core.prior import load_default_priors
@@ -181,16 +220,27 @@ class ObjectSampleDataset(Dataset):
         self.n_points, self.crop_size = n_points, crop_size
         self.n_model_points, self.min_points = n_model_points, min_points
         self.augment, self.canonicalize, self.seed = augment, canonicalize_symmetric, seed
+        self.outlier_factor = outlier_factor
         roots = [roots] if isinstance(roots, (str, Path)) else list(roots)
         self.skipped: Counter[str] = Counter()
         self.items: list[_Item] = []
         for root in roots:
-            for ref in list_frames(root, subset):
-                self._index(ref)
+            refs = list_frames(root, subset)
+            key = (str(Path(root).resolve()), subset, self.categories, min_points, tuple(refs))
+            if key not in _INDEX_CACHE:
+                items, skipped = self.items, self.skipped
+                self.items, self.skipped = [], Counter()
+                for ref in refs:
+                    self._index(ref)
+                _INDEX_CACHE[key] = (self.items, self.skipped)
+                self.items, self.skipped = items, skipped
+            cached_items, cached_skipped = _INDEX_CACHE[key]
+            self.items += cached_items
+            self.skipped.update(cached_skipped)
 
     def _index(self, ref: FrameRef) -> None:
         try:
-            fr = read_frame(ref, with_models=False)
+            fr = read_frame(ref, with_models=False, with_coord=False)
         except DatasetError:
             self.skipped["unreadable frame"] += 1
             return
@@ -210,9 +260,14 @@ class ObjectSampleDataset(Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
+    def frame_groups(self) -> list[int]:
+        """``(len(self),)`` the index of the frame each item comes from (for grouped sampling)."""
+        ids: dict[FrameRef, int] = {}
+        return [ids.setdefault(it.ref, len(ids)) for it in self.items]
+
     @functools.lru_cache(maxsize=2)  # noqa: B019 - consecutive items often share a frame
     def _frame(self, ref: FrameRef):
-        return read_frame(ref, with_models=True)
+        return read_frame(ref, with_models=True, with_coord=False)
 
     def _model(self, pts: np.ndarray | None, key: str) -> np.ndarray:
         if pts is None:
@@ -231,9 +286,12 @@ class ObjectSampleDataset(Dataset):
                                          int(torch.randint(0, 2**31, ()).item())))
         fr = self._frame(item.ref)
         obj = next(o for o in fr.objects if o.instance_id == item.instance_id)
-        obs = extract_observation(fr.frame.color, fr.frame.depth, fr.frame.intrinsics,
-                                  fr.instance_mask == obj.instance_id, self.n_points,
-                                  self.crop_size, rng, self.min_points)
+        mask = fr.instance_mask == obj.instance_id
+        if self.augment is not None:
+            mask = self.augment.mask(mask, rng)
+        obs = extract_observation(fr.frame.color, fr.frame.depth, fr.frame.intrinsics, mask,
+                                  self.n_points, self.crop_size, rng, self.min_points,
+                                  outlier_factor=self.outlier_factor)
         if obs is None:  # cannot happen for indexed items unless the files changed
             raise DatasetError(f"{item.ref.prefix}: object {obj.instance_id} lost its points")
         assert obj.rotation is not None and obj.translation is not None and obj.size is not None

@@ -75,6 +75,9 @@ class EstimatorConfig:
         n_points: observed points per object (a learned backend may impose its own).
         crop_size: side of the image crop (a learned backend may impose its own).
         min_points: objects with fewer valid depth pixels get status ``too_few_points``.
+        outlier_factor: drop mask pixels whose point lies farther than this x the median
+            distance from the points' median (masks that bleed onto the background; see
+            :func:`~priorpose.observation.extract_observation`). None keeps every pixel.
         seed: seed of the point sampling (predictions are deterministic for a seed).
     """
 
@@ -89,6 +92,7 @@ class EstimatorConfig:
     n_points: int = 1024
     crop_size: int = 224
     min_points: int = 32
+    outlier_factor: float | None = None
     seed: int = 0
     source: str = ""  # where the config came from (not a user key)
 
@@ -117,6 +121,10 @@ class EstimatorConfig:
             if key in kw and (not isinstance(kw[key], int) or isinstance(kw[key], bool)
                               or kw[key] < (0 if key == "seed" else 1)):
                 raise ConfigError(f"{key} must be a positive integer, got {kw[key]!r}")
+        of = kw.get("outlier_factor")
+        if of is not None and (isinstance(of, bool) or not isinstance(of, (int, float))
+                               or not of > 1.0):
+            raise ConfigError(f"outlier_factor must be a number > 1 or null, got {of!r}")
         if kw.get("categories") is not None:
             cats = kw["categories"]
             if isinstance(cats, str) or not all(isinstance(c, str) for c in cats):

@@ -116,7 +116,8 @@ class PoseEstimator:
         rng = np.random.default_rng([self.config.seed, index])
         return extract_observation(frame.color, frame.depth, frame.intrinsics, det.mask,
                                    n_points=self.n_points, crop_size=self.crop_size, rng=rng,
-                                   min_points=self.config.min_points)
+                                   min_points=self.config.min_points,
+                                   outlier_factor=self.config.outlier_factor)
 
     def predict(self, frame: RGBDFrame, detections: Sequence[Detection] | None = None
                 ) -> list[ObjectPose]:

@@ -68,9 +68,12 @@ def build_datasets(data: DataConfig, model_cfg: Any, seed: int) -> tuple[Dataset
         crop_size=data.crop_size or model_cfg.crop_size,
         n_prior_points=model_cfg.n_prior,
         seed=seed,
+        outlier_factor=data.outlier_factor,
     )
+    augment = Augment(mask_prob=data.mask_prob, mask_dilate_px=data.mask_dilate_px,
+                      mask_erode_px=data.mask_erode_px) if data.augment else None
     train = ObjectSampleDataset(data.train_roots, subset=data.train_subset or None,
-                                augment=Augment() if data.augment else None, **common)
+                                augment=augment, **common)
     if len(train) == 0:
         raise ConfigError(
             f"no training samples in {data.train_roots} (subset {data.train_subset!r}); "

@@ -57,6 +57,13 @@ class DataConfig:
         num_workers: DataLoader worker processes.
         max_val_samples: validation samples used per validation (0 = all).
         priors_dir: folder of category priors (``.npz``); None uses the shipped defaults.
+        mask_prob, mask_dilate_px, mask_erode_px: training-mask perturbation
+            (:class:`~priorpose.data.samples.Augment`); 0 trains on exact masks.
+        outlier_factor: mask-pixel outlier removal of the observation (None: off); set the
+            estimator's ``outlier_factor`` to the same value.
+        group_by_frame: draw the objects of a frame consecutively (see
+            :class:`~priorpose.train.distributed.SeededShardSampler`); about 2x faster data
+            loading, batches hold whole frames. False: an object-level shuffle.
     """
 
     train_roots: list[str] = field(default_factory=lambda: ["data/synthnocs/train"])
@@ -69,6 +76,11 @@ class DataConfig:
     num_workers: int = 0
     max_val_samples: int = 256
     priors_dir: str | None = None
+    group_by_frame: bool = False
+    mask_prob: float = 0.0
+    mask_dilate_px: int = 0
+    mask_erode_px: int = 0
+    outlier_factor: float | None = None
 
 
 @dataclass
@@ -95,6 +107,9 @@ class TrainConfig:
         eval_map: also compute NOCS mAP during validation (needs ``priorpose.eval``).
         progress: show a tqdm progress bar (rank 0 only).
         find_unused_parameters: DDP option; needed when a loss toggle leaves a head unused.
+        init_from: weights to start from (fine-tuning): a run folder, checkpoint folder or
+            ``.safetensors`` file of the same architecture. The optimizer and schedule start
+            fresh; a resumed run takes its own checkpoint instead.
     """
 
     steps: int = 1000
@@ -116,6 +131,7 @@ class TrainConfig:
     eval_map: bool = False
     progress: bool = True
     find_unused_parameters: bool = True
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         if self.amp not in ("off", "bf16", "fp16"):

@@ -41,6 +41,11 @@ def run_training(
         np.random.seed(seed % 2**32)  # noqa: NPY002 - seeds third-party global draws
         torch.manual_seed(mix_seed(seed, 0xC0FFEE))  # same initial weights on every rank
         model, model_dict = build_model(config.model)
+        if config.train.init_from:
+            from priorpose.train.checkpoint import load_checkpoint, load_state_dict_into
+
+            state, _ = load_checkpoint(config.train.init_from)
+            load_state_dict_into(model, state, source=f"train.init_from {config.train.init_from}")
         loss = build_loss(config.loss)
         train_set, val_set = build_datasets(config.data, resolve_model_config(config.model),
                                             seed)

@@ -195,8 +195,15 @@ class Trainer:
         elif cuda and tc.amp == "fp16":
             self.amp_dtype = torch.float16
         self.scaler = torch.amp.GradScaler("cuda") if self.amp_dtype == torch.float16 else None
+        groups = None
+        if config.data.group_by_frame:
+            if not hasattr(train_set, "frame_groups"):
+                raise ConfigError("data.group_by_frame needs a dataset with frame_groups(); "
+                                  f"{type(train_set).__name__} has none")
+            groups = train_set.frame_groups()
         self.sampler = SeededShardSampler(
-            len(train_set), tc.batch_size, tc.seed, self.dist.rank, self.dist.world_size  # type: ignore[arg-type]
+            len(train_set), tc.batch_size, tc.seed, self.dist.rank, self.dist.world_size,  # type: ignore[arg-type]
+            groups=groups,
         )
         self.step = 0
         self._wrapped: nn.Module = self.model
@@ -227,6 +234,10 @@ class Trainer:
         now, then = _flatten(self.config_dict), _flatten(
             {k: v for k, v in stored.items() if not k.startswith("_")}
         )
+        # a key added to the config after the run was made reads as its default there
+        defaults = _flatten({k: v for k, v in RunConfig().to_dict().items()
+                             if k in ("data", "train")})
+        then = {**{k: v for k, v in defaults.items() if k not in then}, **then}
         diff = sorted(k for k in set(now) | set(then)
                       if now.get(k) != then.get(k) and k not in RESUME_MUTABLE_KEYS
                       and k != "name")
