@@ -73,3 +73,17 @@ def test_eval_mask_perturbation():
     assert _mask_perturbation(None)(m) is m
     with pytest.raises(ConfigError, match="erode:N"):
         _mask_perturbation("blur:3")
+
+
+def test_eval_set_overrides_reach_the_estimator(tmp_path, capsys):
+    from priorpose.cli.eval_cmd import parse_overrides
+    from priorpose.errors import ConfigError
+
+    assert parse_overrides(["outlier_factor=2.5", "n_points=256", "refine=null"]) == {
+        "outlier_factor": 2.5, "n_points": 256, "refine": None}
+    with pytest.raises(ConfigError, match="key=value"):
+        parse_overrides(["outlier_factor"])
+    # a bad value is refused by the estimator config, naming the key
+    rc = main(["eval", "--data", str(tmp_path), "--config", "geometric",
+               "--set", "outlier_factor=0.5"])
+    assert rc != 0 and "outlier_factor" in capsys.readouterr().err

@@ -86,5 +86,5 @@ def test_tables_average_seeds_and_report_the_seed_spread():
 
 
 def test_latency_of_a_variant_is_measured():
-    lat = variant_latency("k16", repeats=1)
+    lat = variant_latency("k32", repeats=1)
     assert lat["ms_per_object_B1"] > 0 and lat["ms_per_object_B8"] > 0

@@ -49,8 +49,27 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                         "visibility (visible fraction of the in-image silhouette), distance "
                         "(||t||, m); EDGES comma-separated, bins [lo, hi); repeatable, e.g. "
                         "visibility:0,0.4,0.7,1.01 distance:0,0.6,0.8,10")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --data: override a top-level estimator config key, value parsed "
+                        "as YAML, e.g. --set outlier_factor=2.5 (repeatable)")
     p.set_defaults(func=run)
     return p
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``["key=value", ...]`` -> ``{key: yaml value}`` for top-level estimator config keys."""
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r} must look like key=value")
+        try:
+            out[key.strip()] = yaml.safe_load(raw)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"--set {item!r}: value is not valid YAML ({e})") from None
+    return out
 
 
 def _mask_perturbation(spec: str | None):
@@ -71,12 +90,14 @@ def records_from_dataset(
     data: Path, config: str | Path, checkpoint: Path | None, split: str, limit: int | None,
     timings: dict | None = None, progress: bool = True, mask_perturb: str | None = None,
     attributes: dict | None = None, attribute_names: Sequence[str] = ("visibility", "distance"),
+    overrides: dict[str, Any] | None = None,
 ) -> list:
     """Run the estimator on GT detections (from the instance masks) of every frame.
 
     ``timings``, when given, receives ``ms_per_object`` (wall time of ``predict`` per object)
     and ``objects``. ``mask_perturb`` (``"erode:N"`` / ``"dilate:N"``) erodes or dilates every
-    GT mask by N pixels before it reaches the estimator.
+    GT mask by N pixels before it reaches the estimator. ``overrides`` replace top-level keys
+    of the estimator config (``{"outlier_factor": 2.5}``).
 
     ``attributes``, when given, receives per record (same order as the returned list): for each
     name in ``attribute_names`` (:data:`priorpose.eval.difficulty.ATTRIBUTES`), a ``(K,)`` array
@@ -103,7 +124,7 @@ def records_from_dataset(
             raise ConfigError(f"attributes {bad} are not valid. Valid: {list(ATTRIBUTES)}")
         for name in (*attribute_names, "pred_gt_index"):
             attributes.setdefault(name, [])
-    estimator = PoseEstimator.from_config(config, checkpoint=checkpoint)
+    estimator = PoseEstimator.from_config(config, checkpoint=checkpoint, **(overrides or {}))
     refs = list_frames(data, split)
     if limit is not None:
         refs = refs[:limit]
@@ -156,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
     binnings = [parse_bins(spec) for spec in (getattr(args, "bins", None) or [])]
     attributes: dict | None = None
     if args.results is not None:
+        if args.overrides:
+            raise ConfigError("--set needs --data (it changes the estimator that is run)")
         if binnings:
             raise ConfigError("--bins needs --data (the per-object attributes come from the "
                               "dataset's masks, poses and models), not --results")
@@ -167,7 +190,8 @@ def run(args: argparse.Namespace) -> int:
         attributes = {} if binnings else None
         records = records_from_dataset(args.data, args.config, args.checkpoint, args.split,
                                        args.limit, timings, mask_perturb=args.mask_perturb,
-                                       attributes=attributes, attribute_names=names)
+                                       attributes=attributes, attribute_names=names,
+                                       overrides=parse_overrides(args.overrides))
         if args.out is not None:
             write_results(records, Path(args.out) / "results")
     if args.limit is not None and args.results is not None:

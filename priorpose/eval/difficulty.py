@@ -191,14 +191,9 @@ def _load_mesh_cached(models_dir: str | None, model_id: str) -> tuple[np.ndarray
     mdir = None if models_dir is None else Path(models_dir)
     path = mesh_file(mdir, model_id) if mdir is not None else None
     if path is not None:
-        import trimesh
+        from priorpose.synth.meshes.user import read_triangle_mesh
 
-        try:
-            mesh = trimesh.load(path, force="mesh")
-        except Exception as e:  # trimesh raises many types for unreadable files
-            raise DatasetError(f"cannot read mesh {path}: {e}") from e
-        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-            raise DatasetError(f"{path} holds no triangles")
+        mesh = read_triangle_mesh(path, DatasetError)
         verts, faces = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
         _check_against_points(mdir, model_id, verts, str(path))
     else:

@@ -11,10 +11,13 @@ skips finished variants and resumes interrupted ones, so a table can be built ac
     >>> VARIANTS["joint_nosc"].overrides
     ('loss.use_can=false', 'loss.use_cam=false')
 
-Tables B and C share rows with A (``joint_nosc`` is Table 7's "w/o Shape Consistency",
-``full`` is each table's last row), so ``--table all`` trains 12 variants, plus one per extra
-seed of ``full``. Latency (Table C) is measured separately, one variant at a time, on random
-inputs of the trained sizes, so that concurrent training jobs do not distort it.
+The ``cpu-small`` preset has 48 observation and 32 prior seeds and k = 16 (the paper: 96, 64
+and k = 32), so ``full`` is Table C's k = 16 row, and k = 64 exceeds both seed pools: every
+token then sees all seeds of its stream (kNN gating off). Tables B and C share rows with A
+(``joint_nosc`` is Table 7's "w/o Shape Consistency", ``full`` is in every table), so
+``--tables A,B,C`` trains 12 variants, plus one per extra seed of ``full``. Latency (Table C)
+is measured separately, one variant at a time, on random inputs of the trained sizes, so that
+concurrent training jobs do not distort it.
 """
 
 from __future__ import annotations
@@ -66,7 +69,7 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in (
     Variant("joint_nosc", "Joint w/o SC", overrides=("loss.use_can=false", "loss.use_cam=false"),
             columns={"rec": "y", "can": "-", "cam": "-"}),
     Variant("full", "Full", columns={"rec": "y", "can": "y", "cam": "y", "fusion": "seeded",
-                                     "k": "32", "gamma": "0.2"}),
+                                     "k": "16", "gamma": "0.2"}),
     Variant("norecon", "w/o Recon Loss", overrides=("model.use_deformation=false",
                                                     *_NO_SHAPE_LOSSES),
             columns={"rec": "-", "can": "-", "cam": "-"}),
@@ -77,10 +80,10 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in (
     Variant("dense", "Dense self-attn", overrides=("model.fusion=dense",),
             columns={"fusion": "dense", "k": "-", "gamma": "-"}),
     Variant("gamma0", "Seeded (no score)", overrides=("model.gamma=0.0",),
-            columns={"fusion": "seeded", "k": "32", "gamma": "0.0"}),
-    Variant("k16", "Seeded (k=16)", overrides=("model.knn_k=16",),
-            columns={"fusion": "seeded", "k": "16", "gamma": "0.2"}),
-    Variant("k64", "Seeded (k=64)", overrides=("model.knn_k=64",),
+            columns={"fusion": "seeded", "k": "16", "gamma": "0.0"}),
+    Variant("k32", "Seeded (k=32)", overrides=("model.knn_k=32",),
+            columns={"fusion": "seeded", "k": "32", "gamma": "0.2"}),
+    Variant("k64", "Seeded (k=64, = all seeds)", overrides=("model.knn_k=64",),
             columns={"fusion": "seeded", "k": "64", "gamma": "0.2"}),
 )}
 
@@ -88,7 +91,7 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in (
 TABLES: dict[str, tuple[str, ...]] = {
     "A": ("noprior", "serial", "gauss", "joint_nosc", "full"),
     "B": ("norecon", "joint_nosc", "plus_can", "plus_cam", "full"),
-    "C": ("dense", "gamma0", "k16", "full", "k64"),
+    "C": ("dense", "gamma0", "full", "k32", "k64"),
 }
 
 _TABLE_TITLES = {
@@ -97,6 +100,8 @@ _TABLE_TITLES = {
     "C": "Table C (paper Table 8): fusion type, neighbourhood k, geometry bias gamma",
 }
 _TABLE_COLUMNS = {"A": (), "B": ("rec", "can", "cam"), "C": ("fusion", "k", "gamma")}
+#: training time relative to ``full`` (measured at cpu-small): orders the work queue
+_RELATIVE_COST = {"serial": 2.0, "dense": 1.5, "noprior": 0.8}
 _METRICS = ("IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
 
 
@@ -267,6 +272,8 @@ def run_ablation(
     todo = [(n, s) for n in names for s in seeds]
     if "full" in names:
         todo += [("full", s) for s in full_seeds if ("full", s) not in todo]
+    # longest first, so that parallel jobs finish together (serial trains two fusion stacks)
+    todo.sort(key=lambda ns: -_RELATIVE_COST.get(ns[0], 1.0))
     runs: list[dict[str, Any]] = []
     if jobs == 1:
         for n, s in todo:

@@ -10,6 +10,7 @@ data:
   augment: true
   num_workers: 1
   max_val_samples: 128
+  group_by_frame: true  # decode each frame once for its objects (docs/training.md)
 model:
   preset: cpu-small
   variant: joint

@@ -11,6 +11,7 @@ data:
   augment: true
   num_workers: 8
   max_val_samples: 1024
+  group_by_frame: true  # decode each frame once for its objects (docs/training.md)
 model:
   preset: paper
   variant: joint

@@ -11,7 +11,7 @@ from priorpose.errors import InvalidInputError
 from priorpose.synth.meshes._build import normalize_nocs
 from priorpose.synth.meshes.instance import SynthInstance
 
-__all__ = ["load_user_mesh"]
+__all__ = ["load_user_mesh", "read_triangle_mesh"]
 
 # Rotations taking the declared up axis of a file to canonical +y.
 _UP_TO_Y = {
@@ -23,6 +23,17 @@ _UP_TO_Y = {
     "-x": np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, 1]]),
 }
 
+
+
+def read_triangle_mesh(path: str | Path, error: type[Exception] = InvalidInputError) -> trimesh.Trimesh:
+    """The triangle mesh in ``path`` (any format trimesh reads), or ``error`` naming the file."""
+    try:
+        loaded = trimesh.load(path, force="mesh")
+    except Exception as e:  # trimesh raises many types for unreadable files
+        raise error(f"cannot read mesh {path}: {e}") from e
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise error(f"{path} holds no triangles")
+    return loaded
 
 def load_user_mesh(path: str | Path, category: str, declared_up: str = "y",
                    instance_id: str | None = None) -> SynthInstance:
@@ -42,13 +53,7 @@ def load_user_mesh(path: str | Path, category: str, declared_up: str = "y",
     path = Path(path)
     if not path.is_file():
         raise InvalidInputError(f"mesh file not found: {path}")
-    try:
-        loaded = trimesh.load(path, force="mesh")
-    except Exception as e:  # trimesh raises many types for unreadable files
-        raise InvalidInputError(f"cannot read mesh {path}: {e}") from e
-    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise InvalidInputError(f"{path} holds no triangles")
-    mesh = loaded.copy()
+    mesh = read_triangle_mesh(path).copy()
     mesh.vertices = mesh.vertices @ _UP_TO_Y[declared_up].T
     mesh, factor = normalize_nocs(mesh)
     hd = np.array([1.0, 0.0, 0.0]) if category == "mug" else None
