@@ -107,10 +107,19 @@ class Augment:
                if n > 0]
         op = ops[int(rng.integers(len(ops)))]
         n = int(rng.integers(1, (self.mask_dilate_px if op == "dilate" else self.mask_erode_px) + 1))
-        if op == "dilate":
-            return ndimage.binary_dilation(mask, iterations=n)
-        out = ndimage.binary_erosion(mask, iterations=n)
-        return out if out.sum() * 4 >= mask.sum() else mask
+        ys, xs = np.nonzero(mask)
+        if ys.size == 0:
+            return mask
+        # work on the mask's box padded by n (a full 640x480 frame costs ~10x more)
+        y1, y2 = max(ys.min() - n - 1, 0), min(ys.max() + n + 2, mask.shape[0])
+        x1, x2 = max(xs.min() - n - 1, 0), min(xs.max() + n + 2, mask.shape[1])
+        fn = ndimage.binary_dilation if op == "dilate" else ndimage.binary_erosion
+        box = fn(mask[y1:y2, x1:x2], iterations=n)
+        if op == "erode" and box.sum() * 4 < ys.size:
+            return mask
+        out = np.zeros_like(mask)
+        out[y1:y2, x1:x2] = box
+        return out
 
     def geometry(self, s: dict[str, np.ndarray], rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Transform ``points, rotation, translation, size, scale, nocs, model`` (numpy)."""

@@ -248,9 +248,21 @@ def _variant(name: str) -> Variant:
 
 
 def _init_worker(threads: int) -> None:
+    """Pool worker set-up: torch threads; on Linux, die with the parent (a killed ablation
+    leaves no orphan training jobs; their checkpoints make a rerun resume)."""
+    import sys
+
     import torch
 
     torch.set_num_threads(threads)
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        except OSError:
+            pass
 
 
 def run_ablation(
