@@ -87,3 +87,10 @@ def test_eval_set_overrides_reach_the_estimator(tmp_path, capsys):
     rc = main(["eval", "--data", str(tmp_path), "--config", "geometric",
                "--set", "outlier_factor=0.5"])
     assert rc != 0 and "outlier_factor" in capsys.readouterr().err
+
+
+def test_bench_ablation_rejects_an_unknown_table(tmp_path, capsys):
+    rc = main(["bench", "ablation", "--tables", "A,Q", "--runs", str(tmp_path)])
+    assert rc != 0
+    err = capsys.readouterr().err
+    assert "'Q'" in err and "A" in err and "C" in err
