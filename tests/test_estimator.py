@@ -175,3 +175,14 @@ def test_none_overrides_keep_config_values(tmp_path):
     cfg.write_text("backend: centroid\ncheckpoint: w.safetensors\n")
     loaded = load_config(cfg, checkpoint=None, device=None)
     assert loaded.checkpoint == str(tmp_path / "w.safetensors") and loaded.device == "cpu"
+
+
+def test_checkpoint_given_by_the_caller_is_relative_to_the_cwd(tmp_path, monkeypatch):
+    cfg_dir = tmp_path / "cfgs"
+    cfg_dir.mkdir()
+    (cfg_dir / "c.yaml").write_text("backend: centroid\ncheckpoint: w.safetensors\n")
+    assert load_config(cfg_dir / "c.yaml").checkpoint == str(cfg_dir / "w.safetensors")
+    monkeypatch.chdir(tmp_path)
+    got = load_config(cfg_dir / "c.yaml", checkpoint="runs/r1")
+    assert got.checkpoint == str(tmp_path / "runs" / "r1")
+    assert load_config(cfg_dir / "c.yaml", checkpoint="/abs/w").checkpoint == "/abs/w"

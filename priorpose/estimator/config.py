@@ -202,5 +202,10 @@ def load_config(cfg: str | Path | Mapping[str, Any] | EstimatorConfig | None = N
         raise ConfigError(f"cfg must be a path, a dict, a preset name or None, got {type(cfg).__name__}")
     if not isinstance(data, Mapping):
         raise ConfigError(f"config {source} must hold a mapping at top level")
-    merged = {**data, **{k: v for k, v in overrides.items() if v is not None}}
+    given = {k: v for k, v in overrides.items() if v is not None}
+    for key in ("checkpoint", "priors"):  # paths given by the caller are relative to the cwd,
+        v = given.get(key)                # not to the config file's folder
+        if isinstance(v, (str, Path)) and v != "default" and not Path(v).expanduser().is_absolute():
+            given[key] = str(Path.cwd() / Path(v).expanduser())
+    merged = {**data, **given}
     return EstimatorConfig.from_dict(merged, source=source, base_dir=base)
