@@ -166,7 +166,9 @@ def _train_overrides(v: Variant, seed: int, s: AblationSettings, priors: Path | 
 def run_variant(name: str, seed: int, settings: AblationSettings) -> dict[str, Any]:
     """Train (or resume) one variant, evaluate it, write and return its ``result.json``.
 
-    A finished variant (its ``result.json`` exists with the same steps) is read back, not rerun.
+    A finished variant (its ``result.json`` exists with the same steps, batch size, extra
+    overrides and test limit) is read back, not rerun; with other settings it is retrained in
+    the same folder only if its checkpoints allow resuming (else a ``ConfigError`` says so).
     """
     import torch
 
@@ -181,7 +183,10 @@ def run_variant(name: str, seed: int, settings: AblationSettings) -> dict[str, A
     result_path = run_dir / "result.json"
     if result_path.is_file():
         done = json.loads(result_path.read_text())
-        if done.get("steps") == settings.steps:
+        same = (done.get("steps"), done.get("batch_size"), done.get("extra", []),
+                done.get("limit")) == (settings.steps, settings.batch_size, list(settings.extra),
+                                       settings.limit)
+        if same:
             return done
     torch.set_num_threads(settings.threads)
     priors = _gaussian_priors(Path(settings.out) / "priors-gaussian") if v.gaussian_prior else None
@@ -197,7 +202,8 @@ def run_variant(name: str, seed: int, settings: AblationSettings) -> dict[str, A
     result = {
         "variant": name, "label": v.label, "seed": seed, "steps": settings.steps,
         "batch_size": settings.batch_size, "train_config": v.train_config,
-        "overrides": list(v.overrides), "gaussian_prior": v.gaussian_prior,
+        "overrides": list(v.overrides), "extra": list(settings.extra), "limit": settings.limit,
+        "gaussian_prior": v.gaussian_prior,
         "train_wall_s": round(train_s, 1), "eval_wall_s": round(time.perf_counter() - t0, 1),
         "objects": timings.get("objects"),
     }
