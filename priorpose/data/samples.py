@@ -237,34 +237,34 @@ class ObjectSampleDataset(Dataset):
             refs = list_frames(root, subset)
             key = (str(Path(root).resolve()), subset, self.categories, min_points, tuple(refs))
             if key not in _INDEX_CACHE:
-                items, skipped = self.items, self.skipped
-                self.items, self.skipped = [], Counter()
-                for ref in refs:
-                    self._index(ref)
-                _INDEX_CACHE[key] = (self.items, self.skipped)
-                self.items, self.skipped = items, skipped
+                _INDEX_CACHE[key] = self._index(refs)
             cached_items, cached_skipped = _INDEX_CACHE[key]
             self.items += cached_items
             self.skipped.update(cached_skipped)
 
-    def _index(self, ref: FrameRef) -> None:
-        try:
-            fr = read_frame(ref, with_models=False, with_coord=False)
-        except DatasetError:
-            self.skipped["unreadable frame"] += 1
-            return
-        valid = fr.frame.valid_depth
-        for o in fr.objects:
-            if o.is_distractor:
+    def _index(self, refs: Sequence[FrameRef]) -> tuple[list[_Item], Counter[str]]:
+        """The usable objects of ``refs`` and the counts of the skipped ones, by reason."""
+        items: list[_Item] = []
+        skipped: Counter[str] = Counter()
+        for ref in refs:
+            try:
+                fr = read_frame(ref, with_models=False, with_coord=False)
+            except DatasetError:
+                skipped["unreadable frame"] += 1
                 continue
-            if o.category not in self.categories:
-                self.skipped["category not selected"] += 1
-            elif not o.has_pose:
-                self.skipped["no pose label"] += 1
-            elif np.count_nonzero(valid & (fr.instance_mask == o.instance_id)) < self.min_points:
-                self.skipped[f"fewer than {self.min_points} points"] += 1
-            else:
-                self.items.append(_Item(ref, o.instance_id, o.category))
+            valid = fr.frame.valid_depth
+            for o in fr.objects:
+                if o.is_distractor:
+                    continue
+                if o.category not in self.categories:
+                    skipped["category not selected"] += 1
+                elif not o.has_pose:
+                    skipped["no pose label"] += 1
+                elif np.count_nonzero(valid & (fr.instance_mask == o.instance_id)) < self.min_points:
+                    skipped[f"fewer than {self.min_points} points"] += 1
+                else:
+                    items.append(_Item(ref, o.instance_id, o.category))
+        return items, skipped
 
     def __len__(self) -> int:
         return len(self.items)
