@@ -40,3 +40,17 @@ def box_scene(K: CameraIntrinsics, boxes: list[tuple[float, float, float, float]
         color[m] = (200, 50, 50)
         masks.append(m)
     return color, depth, masks
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_cache_dir(tmp_path_factory):
+    """Sample caches of the tests go to a temporary folder, never the user's ~/.cache."""
+    import os
+
+    old = os.environ.get("PRIORPOSE_CACHE_DIR")
+    os.environ["PRIORPOSE_CACHE_DIR"] = str(tmp_path_factory.mktemp("priorpose-cache"))
+    yield
+    if old is None:
+        os.environ.pop("PRIORPOSE_CACHE_DIR", None)
+    else:
+        os.environ["PRIORPOSE_CACHE_DIR"] = old

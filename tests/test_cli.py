@@ -94,3 +94,41 @@ def test_bench_ablation_rejects_an_unknown_table(tmp_path, capsys):
     assert rc != 0
     err = capsys.readouterr().err
     assert "'Q'" in err and "A" in err and "C" in err
+
+
+def test_bench_train_times_each_setting_in_its_own_process(tmp_path, capsys):
+    import json
+
+    from test_data_helpers import patch_scene
+
+    from priorpose.data import nocs_format as nf
+
+    for i in range(2):
+        nf.write_frame(tmp_path / "data" / "train", f"00000/{i:04d}", patch_scene(seed=i))
+    out = tmp_path / "bench.json"
+    tiny = ["model.d_model=32", "model.n_blocks=1", "model.n_heads=2", "model.n_obs_seeds=16",
+            "model.n_prior_seeds=16", "model.knn_k=8", "model.n_obs=64",
+            "train.batch_size=2"]
+    args = ["bench", "train", "--data", str(tmp_path / "data"), "--steps", "3", "--warmup", "2",
+            "--threads", "1", "--out", str(out),
+            "--setting", "plain:data.sample_cache=off",
+            "--setting", f"cached:data.sample_cache={tmp_path / 'cache'}"]
+    for kv in tiny:
+        args += ["--set", kv]
+    assert main(args) == 0
+    rows = json.loads(out.read_text())["train"]
+    assert [r["setting"] for r in rows] == ["plain", "cached"]
+    assert all(r["samples_per_s"] > 0 and r["outside_loop_s"] > 0 for r in rows)
+    assert any((tmp_path / "cache").glob("samples-*/meta.json"))  # the cached run built it
+    assert "samples_per_s" in capsys.readouterr().out
+
+
+def test_eval_on_a_split_with_no_frames_is_an_error_not_an_empty_table(tmp_path, capsys):
+    from test_data_helpers import patch_scene
+
+    from priorpose.data import nocs_format as nf
+
+    nf.write_frame(tmp_path / "data" / "Real" / "test" / "scene_1", "0000", patch_scene(seed=0))
+    rc = main(["eval", "--data", str(tmp_path / "data"), "--config", "geometric"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "no frames in split 'test'" in err and "Real/test" in err

@@ -160,3 +160,24 @@ def test_unknown_camera_is_an_error(tmp_path):
     (d / "0000_meta.txt").write_text("")
     with pytest.raises(DatasetError, match="intrinsics"):
         nf.list_frames(tmp_path)
+
+
+def test_from_files_reads_camera_encoded_depth_with_missing_values(tmp_path):
+    """A CAMERA25 ``_depth.png`` (3 channels, 32001 = missing) read by predict's reader."""
+    from PIL import Image
+
+    from priorpose.core import CameraIntrinsics
+    from priorpose.core.frame import RGBDFrame
+
+    mm = np.full((12, 16), 700, np.uint32)
+    mm[:3, :4] = 32001  # the renderer's "no depth"
+    enc = np.zeros((12, 16, 3), np.uint8)  # RGB as PIL reads it: R low byte, G high byte
+    enc[..., 0], enc[..., 1] = mm % 256, mm // 256
+    Image.fromarray(enc).save(tmp_path / "0000_depth.png")
+    Image.fromarray(np.zeros((12, 16, 3), np.uint8)).save(tmp_path / "0000_color.png")
+    K = CameraIntrinsics(20.0, 20.0, 8.0, 6.0, 16, 12)
+    fr = RGBDFrame.from_files(tmp_path / "0000_color.png", tmp_path / "0000_depth.png", K)
+    assert np.isclose(np.nanmax(fr.depth), 0.7)
+    assert not fr.valid_depth[:3, :4].any() and fr.valid_depth[3:, 4:].all()
+    np.testing.assert_array_equal(nf.decode_depth(np.asarray(Image.open(tmp_path / "0000_depth.png"))),
+                                  np.where(mm == 32001, 0, mm))

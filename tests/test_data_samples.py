@@ -164,3 +164,23 @@ def test_dataset_with_mask_augmentation_keeps_exact_pose_labels(root):
     torch.testing.assert_close(it["rotation"], ref["rotation"])
     torch.testing.assert_close(it["translation"], ref["translation"])
     torch.testing.assert_close(_reconstruct(it), it["points"].double(), atol=1e-5, rtol=0)
+
+
+def test_mugs_with_a_hidden_handle_can_train_as_symmetric(root):
+    kw = dict(priors=_priors(), n_points=64, crop_size=32, min_points=16)
+    plain = ObjectSampleDataset(root, **kw)
+    sym = ObjectSampleDataset(root, hidden_handle_symmetric=True, **kw)
+    mugs = [i for i, it in enumerate(plain.items) if it.category == "mug"]
+    assert mugs
+    for i in mugs:
+        a, b = plain[i], sym[i]
+        fr = nf.read_frame(plain.items[i].ref)
+        hidden = not next(o for o in fr.objects
+                          if o.instance_id == plain.items[i].instance_id).handle_visible
+        assert int(a["sym"]) == 0 and int(b["sym"]) == int(hidden)
+        if hidden:  # canonicalized like a symmetric category: the camera on the +z side
+            v = -(b["rotation"].double().T @ b["translation"].double())
+            assert abs(float(v[0])) < 1e-5 and float(v[2]) > 0
+            torch.testing.assert_close(_reconstruct(b), b["points"].double(), atol=1e-5, rtol=0)
+        else:
+            torch.testing.assert_close(a["rotation"], b["rotation"])

@@ -186,3 +186,117 @@ def test_checkpoint_given_by_the_caller_is_relative_to_the_cwd(tmp_path, monkeyp
     got = load_config(cfg_dir / "c.yaml", checkpoint="runs/r1")
     assert got.checkpoint == str(tmp_path / "runs" / "r1")
     assert load_config(cfg_dir / "c.yaml", checkpoint="/abs/w").checkpoint == "/abs/w"
+
+
+# ------------------------------------------------------------------ misbehaving plugins
+class _BadRefiner:
+    """Refines by moving t 1 cm, but misbehaves on ``bad_on``: ``mode`` says how."""
+
+    def __init__(self, mode, bad_on="can"):
+        self.mode, self.bad_on = mode, bad_on
+
+    def refine(self, batch, poses):
+        out = []
+        for cat, p in zip(batch.categories, poses):
+            if cat != self.bad_on:
+                out.append(p.replace(translation=p.translation + 0.01))
+            elif self.mode == "nan_in_place":
+                p.translation[:] = np.nan  # writes into the pose it was given
+                out.append(p)
+            elif self.mode == "raise":
+                raise RuntimeError("refiner bug")
+            else:
+                out.append("not a pose")
+        return out
+
+
+class _BadClassifier:
+    def classify(self, batch):
+        raise RuntimeError("classifier bug")
+
+
+class _MutatingBackend(CentroidBackend):
+    """Returns poses of which the can's is turned into a reflection after construction."""
+
+    def estimate(self, batch):
+        out = super().estimate(batch)
+        for cat, p in zip(batch.categories, out):
+            if cat == "can":
+                p.rotation[:] = np.diag([1.0, 1.0, -1.0])
+        return out
+
+
+def _misbehaving_components(refine_mode=None):
+    plug = types.SimpleNamespace()
+
+    @hookimpl
+    def priorpose_register_backends(registry):
+        registry.register("centroid", lambda context, fail_on=None: CentroidBackend(fail_on))
+        registry.register("mutating", lambda context: _MutatingBackend())
+        registry.register("strings", lambda context: types.SimpleNamespace(
+            name="strings", estimate=lambda batch: ["x"] * len(batch)))
+
+        def broken(context):
+            raise RuntimeError("factory bug")
+        registry.register("broken", broken)
+
+    @hookimpl
+    def priorpose_register_refiners(registry):
+        registry.register("bad", lambda context, mode="raise": _BadRefiner(mode))
+
+    @hookimpl
+    def priorpose_register_classifiers(registry):
+        registry.register("bad", lambda context: _BadClassifier())
+
+    plug.priorpose_register_backends = priorpose_register_backends
+    plug.priorpose_register_refiners = priorpose_register_refiners
+    plug.priorpose_register_classifiers = priorpose_register_classifiers
+    return build_components(disabled=set(), load_entrypoints=False, extra_plugins={"t": plug})
+
+
+def _bad_est(prior_dir, **kw):
+    cfg = {"backend": "centroid", "priors": str(prior_dir), "n_points": 64, "crop_size": 32, **kw}
+    return PoseEstimator.from_config(cfg, components=_misbehaving_components())
+
+
+@pytest.mark.parametrize("mode", ["nan_in_place", "raise", "not_a_pose"])
+def test_a_misbehaving_refiner_costs_only_its_object_the_refinement(prior_dir, scene, mode):
+    frame, masks = scene
+    plain = _bad_est(prior_dir).predict(frame, [Detection(masks[0], "mug"),
+                                                Detection(masks[1], "can")])
+    est = _bad_est(prior_dir, refine={"method": "bad", "mode": mode})
+    mug, can = est.predict(frame, [Detection(masks[0], "mug"), Detection(masks[1], "can")])
+    assert mug.ok and can.ok
+    np.testing.assert_allclose(mug.translation, plain[0].translation + 0.01)  # refined
+    np.testing.assert_array_equal(can.translation, plain[1].translation)  # kept, unharmed
+    assert "refine_error" in can.extras and "refine_error" not in mug.extras
+    import json
+
+    json.dumps(can.to_dict())  # still valid JSON (no NaN)
+
+
+@pytest.mark.parametrize("backend", ["mutating", "strings"])
+def test_invalid_backend_output_fails_only_the_objects_it_concerns(prior_dir, scene, backend):
+    frame, masks = scene
+    mug, can = _bad_est(prior_dir, backend=backend).predict(
+        frame, [Detection(masks[0], "mug"), Detection(masks[1], "can")])
+    assert can.status is PoseStatus.BACKEND_FAILED
+    if backend == "mutating":
+        assert mug.ok and "proper rotation" in can.message
+    else:
+        assert mug.status is PoseStatus.BACKEND_FAILED and "not an ObjectPose" in mug.message
+
+
+def test_a_failing_classifier_fails_only_the_unlabeled_objects(prior_dir, scene):
+    frame, masks = scene
+    est = _bad_est(prior_dir, classifier="bad")
+    labeled, unlabeled = est.predict(frame, [Detection(masks[0], "mug"), Detection(masks[1])])
+    assert labeled.ok
+    assert unlabeled.status is PoseStatus.BACKEND_FAILED and "classifier bug" in unlabeled.message
+
+
+def test_a_failing_factory_is_a_plugin_error_naming_it(prior_dir):
+    from priorpose.errors import PluginError
+
+    with pytest.raises(PluginError, match="backend 'broken' failed to build.*factory bug"):
+        _bad_est(prior_dir, backend="broken")

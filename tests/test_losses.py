@@ -137,3 +137,24 @@ def test_total_loss_keys_and_weighting():
 def test_loss_config_rejects_unknown_keys():
     with pytest.raises(ConfigError, match="w_nocs"):
         LossConfig.from_dict({"w_nocz": 1.0})
+
+
+def test_chamfer_gradients_equal_those_of_the_min_over_the_distance_block():
+    """Neighbours found without gradient give the gradient of min_j |a - b_j|^2 itself."""
+    from priorpose.losses.chamfer import chamfer_squared, nearest_dist2
+    from priorpose.models.ops import square_distance
+
+    g = torch.Generator().manual_seed(3)
+    a = torch.rand(3, 50, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    b = torch.rand(3, 70, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    d = square_distance(a, b)
+    ref = (d.amin(-1).mean(-1) + d.amin(-2).mean(-1)).mean()
+    ga, gb = torch.autograd.grad(ref, (a, b))
+    got = chamfer_squared(a, b)
+    ha, hb = torch.autograd.grad(got, (a, b))
+    torch.testing.assert_close(got, ref)
+    torch.testing.assert_close(ha, ga)
+    torch.testing.assert_close(hb, gb)
+    one = nearest_dist2(a, b).sum()
+    torch.testing.assert_close(torch.autograd.grad(one, a)[0],
+                               torch.autograd.grad(square_distance(a, b).amin(-1).sum(), a)[0])

@@ -68,3 +68,20 @@ def test_predict_without_masks_uses_segmenter_and_classifier(scene, estimator):
     gts = {o.category for o in scene.objects if not o.is_distractor and o.n_pixels >= 400}
     found = {p.category for p in poses if p.ok}
     assert len(poses) >= 2 and len(found & gts) >= 2
+
+
+def test_an_objects_pose_does_not_depend_on_the_other_detections(scene, estimator):
+    """Adding, removing or reordering detections leaves every other object's pose unchanged."""
+    from priorpose.core import Detection
+
+    dets = scene.detections(min_pixels=400)
+    assert len(dets) >= 2
+    alone = [estimator.predict(scene.frame, [d])[0] for d in dets]
+    empty = Detection(np.zeros_like(dets[0].mask), dets[0].category, 1.0)
+    mixed = estimator.predict(scene.frame, [empty, *dets[::-1]])
+    assert not mixed[0].ok
+    for a, b in zip(alone, mixed[1:][::-1]):
+        assert a.ok and b.ok and a.category == b.category
+        np.testing.assert_allclose(b.rotation, a.rotation, atol=1e-4)
+        np.testing.assert_allclose(b.translation, a.translation, atol=1e-5)
+        np.testing.assert_allclose(b.size, a.size, atol=1e-5)

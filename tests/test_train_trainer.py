@@ -195,3 +195,20 @@ def test_ddp_two_gloo_processes_keep_identical_replicas(tmp_path):
     assert all(torch.equal(state[k], a[k]) for k in a)
     assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("step_*")) == [
         "step_000002", "step_000004"]
+
+
+def test_the_training_log_has_the_losses_and_keeps_its_rows_when_resumed(tmp_path):
+    import csv
+
+    cfg = _config(every=2)
+    run = tmp_path / "run"
+    _trainer(run, cfg).fit(max_steps=2)
+    with open(run / "log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and "total" in rows[0] and "grad_norm" in rows[0]
+    assert all(float(r["total"]) > 0 for r in rows)
+    _trainer(run, cfg).fit(resume=True, max_steps=4)
+    with open(run / "log.csv") as f:
+        again = list(csv.DictReader(f))
+    assert [r["step"] for r in again[:len(rows)]] == [r["step"] for r in rows]
+    assert int(again[-1]["step"]) == 4 and "total" in again[-1]

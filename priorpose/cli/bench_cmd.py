@@ -11,6 +11,14 @@ scaling, and the paper's ablation tables end to end.
   ``VmHWM - VmRSS`` of ``/proc/self/status``; each configuration in a fresh subprocess. CPU
   attention runs through ``scaled_dot_product_attention``, whose CPU kernel works in blocks, so
   dense fusion's cost shows in time more than in memory.
+- ``train``: end-to-end training throughput on real data: ``priorpose train`` in a fresh
+  process per setting (``--setting NAME:KEY=VALUE,KEY=VALUE``; default ``before`` = reading
+  frames with one loader worker as the packaged config did until v3, and ``after`` = the
+  sample cache, in-process loading), ``--steps`` timed steps after ``--warmup`` steps, on
+  ``--data``'s ``train`` split. Reports samples/s of the timed steps, the process's time
+  outside the training loop (imports, dataset index, cache build or opening, the final
+  checkpoint) and, when a setting built its sample cache, the build time. Values with commas
+  (lists) cannot be given in ``--setting``; use ``--set`` for those (applied to every setting).
 - ``ablation``: train every variant of the paper's Tables 6-8 on SynthNOCS with one budget,
   evaluate each on the test split and write ``RUNS/summary.json`` and ``RUNS/tables.md``
   (:mod:`priorpose.experiments.ablation`; resumable, finished variants are not rerun)::
@@ -108,6 +116,74 @@ def bench_model(presets: list[str], repeats: int = 3, train_steps: int = 3) -> l
     return rows
 
 
+#: ``priorpose bench train``'s default settings (``--set`` overrides of ``cpu-small``).
+TRAIN_SETTINGS = {
+    "before": ["data.sample_cache=off", "data.num_workers=1", "data.group_by_frame=true"],
+    "after": ["data.sample_cache=auto", "data.num_workers=0", "data.group_by_frame=false"],
+}
+
+
+def bench_train(data: str, settings: dict[str, list[str]], steps: int = 60, warmup: int = 20,
+                threads: int = 2, config: str = "cpu-small", workdir: str | None = None,
+                extra: list[str] | None = None) -> list[dict]:
+    """Training samples/s per setting, each a fresh ``priorpose train`` process.
+
+    Args:
+        data: a SynthNOCS-style root with ``train/`` (and ``val/``, unused here).
+        settings: name -> ``--set`` overrides.
+        steps: timed steps; ``warmup`` steps before them are not timed.
+        threads: torch threads of the training process (``OMP_NUM_THREADS``).
+        config: the packaged training config.
+        workdir: where the throw-away run folders go (a temporary folder by default).
+        extra: overrides applied to every setting.
+    """
+    import csv
+    import os
+    import tempfile
+
+    rows = []
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+        for name, overrides in settings.items():
+            run = Path(tmp) / name
+            every = 10 if warmup % 10 == 0 and steps % 10 == 0 else 1
+            args = [sys.executable, "-m", "priorpose", "train", "--config", config,
+                    "--out", str(run)]
+            for kv in [f"data.train_roots=[{Path(data) / 'train'}]", "data.val_roots=[]",
+                       f"train.steps={warmup + steps}", f"train.warmup_steps={warmup + steps}",
+                       "train.val_every=0", f"train.log_every={every}",
+                       f"train.checkpoint_every={10 * (warmup + steps)}", "train.progress=false",
+                       *(extra or []), *overrides]:
+                args += ["--set", kv]
+            env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+            t0 = time.perf_counter()
+            proc = subprocess.run(args, env=env, capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            if proc.returncode != 0:
+                raise RuntimeError(f"bench train {name}: priorpose train failed:\n{proc.stderr[-3000:]}")
+            with open(run / "log.csv") as f:
+                log = [(int(r["step"]), float(r["time_s"])) for r in csv.DictReader(f)]
+            t_warm = next(t for st, t in log if st >= warmup)
+            t_end = log[-1][1]
+            bs = json.loads((run / "config.json").read_text())["train"]["batch_size"]
+            built = [json.loads(m.read_text()).get("build_s") for m in
+                     _cache_metas_since(t0)]
+            rows.append({"setting": name, "samples_per_s": steps * bs / (t_end - t_warm),
+                         "outside_loop_s": wall - t_end,
+                         "cache_build_s": float(built[0]) if built else 0.0,
+                         "overrides": " ".join(overrides)})
+    return rows
+
+
+def _cache_metas_since(t0_perf: float) -> list[Path]:
+    """Sample-cache ``meta.json`` files written since ``t0_perf`` (a perf_counter time)."""
+    from priorpose.data.sample_cache import default_cache_dir
+
+    since = time.time() - (time.perf_counter() - t0_perf)
+    root = default_cache_dir()
+    return [m for m in root.glob("samples-*/meta.json") if m.stat().st_mtime >= since] \
+        if root.is_dir() else []
+
+
 def _status_kib(field: str) -> int | None:
     """A ``/proc/self/status`` memory field (``VmRSS``, ``VmHWM``) in KiB, None if unavailable."""
     try:
@@ -186,6 +262,7 @@ def _run_ablation(args: argparse.Namespace) -> int:
     from priorpose.experiments.ablation import AblationSettings, format_tables, run_ablation
 
     tables = [t.strip().upper() for t in args.tables.split(",") if t.strip()]
+    args.steps = 600 if args.steps is None else args.steps
     settings = AblationSettings(data=args.data, out=args.runs, steps=args.steps,
                                 batch_size=args.batch_size, limit=args.limit,
                                 threads=args.threads_per_job, extra=tuple(args.overrides))
@@ -202,6 +279,22 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.what == "ablation":
         return _run_ablation(args)
+    if args.what == "train":
+        settings = dict(TRAIN_SETTINGS)
+        if args.setting:
+            settings = {}
+            for spec in args.setting:
+                name, _, kvs = spec.partition(":")
+                settings[name] = [kv for kv in kvs.split(",") if kv]
+        steps = 60 if args.steps is None else args.steps
+        rows = bench_train(args.data, settings, steps, args.warmup, args.threads,
+                           extra=args.overrides)
+        print(_table(rows))
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"threads": args.threads, "train": rows}, indent=2))
+        print(f"wrote {out}")
+        return 0
 
     torch.set_num_threads(args.threads)
     result: dict[str, Any] = {"threads": args.threads, "torch": torch.__version__}
@@ -223,19 +316,26 @@ def register(subparsers) -> None:
     """Add ``priorpose bench`` to the CLI."""
     p = subparsers.add_parser("bench", help="CPU latency / throughput / fusion benchmarks",
                               description=__doc__.split("\n\n")[0])
-    p.add_argument("what", nargs="?", choices=("model", "fusion", "all", "ablation"),
+    p.add_argument("what", nargs="?", choices=("model", "fusion", "all", "ablation", "train"),
                    default="all")
     p.add_argument("--presets", default="cpu-small,paper")
     p.add_argument("--tokens", default=",".join(map(str, TOKENS)))
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default="outputs/bench.json")
+    t = p.add_argument_group("train")
+    t.add_argument("--setting", action="append", default=[], metavar="NAME:KEY=VALUE,...",
+                   help="a named setting of training overrides (repeatable; default: "
+                        "before/after)")
+    t.add_argument("--warmup", type=int, default=20, help="untimed steps first")
     a = p.add_argument_group("ablation")
     a.add_argument("--tables", default="A,B,C", help="tables to build, from A, B, C")
     a.add_argument("--data", default="data/synthnocs",
                    help="SynthNOCS root with train/ (val/) test/ splits")
     a.add_argument("--runs", default="runs/ablation", help="folder of the variants' runs")
-    a.add_argument("--steps", type=int, default=600, help="training steps of every variant")
+    a.add_argument("--steps", type=int, default=None,
+                   help="training steps of every variant (ablation, default 600) or timed "
+                        "steps (train, default 60)")
     a.add_argument("--batch-size", type=int, default=16)
     a.add_argument("--seeds", default="0", help="seeds of every variant (comma list)")
     a.add_argument("--full-seeds", default="0,1", help="seeds of the full model (noise)")

@@ -126,6 +126,11 @@ def records_from_dataset(
             attributes.setdefault(name, [])
     estimator = PoseEstimator.from_config(config, checkpoint=checkpoint, **(overrides or {}))
     refs = list_frames(data, split)
+    if not refs:
+        subsets = sorted({r.subset for r in list_frames(data)})
+        hint = (f"its frames are in subsets {subsets[:8]}: pass one as --split"
+                if subsets else "it holds no frames (*_color.png with a _meta.txt)")
+        raise ConfigError(f"--data {data} has no frames in split {split!r}; {hint}")
     if limit is not None:
         refs = refs[:limit]
     records = []

@@ -12,10 +12,27 @@ from priorpose.checks import check_shape
 from priorpose.core.camera import CameraIntrinsics
 from priorpose.errors import InvalidInputError
 
-__all__ = ["RGBDFrame"]
+__all__ = ["RGBDFrame", "decode_encoded_depth", "ENCODED_DEPTH_MISSING"]
 
 # Depth beyond this (in metres) almost certainly means millimetres were passed as metres.
 _MAX_PLAUSIBLE_DEPTH_M = 20.0
+
+
+#: The value a NOCS 3-channel depth image uses for "no depth" (CAMERA25's renderer).
+ENCODED_DEPTH_MISSING = 32001
+
+
+def decode_encoded_depth(img: np.ndarray) -> np.ndarray:
+    """``(H, W)`` uint16 depth from a NOCS 3-channel encoded depth image as PIL reads it (RGB).
+
+    The encoding is ``G * 256 + R`` (OpenCV's ``d[:, :, 1] * 256 + d[:, :, 2]`` of BGR), with
+    :data:`ENCODED_DEPTH_MISSING` meaning missing, returned as 0. The one decoder of the
+    format: :func:`priorpose.data.nocs_format.decode_depth` and
+    :meth:`RGBDFrame.from_files` use it.
+    """
+    d = img[..., 1].astype(np.uint32) * 256 + img[..., 0].astype(np.uint32)
+    d[d == ENCODED_DEPTH_MISSING] = 0
+    return d.astype(np.uint16)
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,8 +118,8 @@ class RGBDFrame:
     ) -> RGBDFrame:
         """Read a colour image and a depth PNG (uint16; ``depth_scale`` units per metre).
 
-        A 3-channel encoded depth image (NOCS style; as OpenCV reads it, BGR channels 1 and 2
-        hold the high and low bytes) is decoded as ``G * 256 + R``.
+        A 3-channel encoded depth image (NOCS style) is decoded by
+        :func:`decode_encoded_depth` (32001 is missing depth).
         """
         from PIL import Image
 
@@ -112,7 +129,7 @@ class RGBDFrame:
         color = np.asarray(Image.open(color_path).convert("RGB"))
         depth = np.asarray(Image.open(depth_path))
         if depth.ndim == 3:
-            depth = depth[..., 1].astype(np.uint32) * 256 + depth[..., 0].astype(np.uint32)
+            depth = decode_encoded_depth(depth)
         if depth.dtype == np.uint8:
             warnings.warn(f"depth image {depth_path} is 8-bit; expected uint16", stacklevel=2)
         return cls.from_arrays(color, depth, intrinsics, depth_scale=depth_scale)

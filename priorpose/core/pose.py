@@ -72,13 +72,33 @@ class ObjectPose:
         object.__setattr__(self, "translation", t)
         object.__setattr__(self, "size", s)
         object.__setattr__(self, "status", PoseStatus(self.status))
-        if self.status is PoseStatus.OK:
-            if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)) and np.all(np.isfinite(s))):
-                raise InvalidInputError("an ok pose must have finite rotation, translation, size")
-            if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
-                raise InvalidInputError("rotation must be a proper rotation matrix (R^T R = I, det 1)")
-            if np.any(s < 0):
-                raise InvalidInputError(f"size must be non-negative, got {s}")
+        problem = self.problem()
+        if problem is not None:
+            raise InvalidInputError(problem)
+
+    def problem(self) -> str | None:
+        """Why this ok pose is not a valid pose (None when it is, or when it is not ok).
+
+        The rule every ok pose obeys: finite rotation, translation and size, a proper rotation
+        (``R^T R = I`` within 1e-4, ``det R > 0``) and a non-negative size. Checked when a pose
+        is made and again by the estimator after each plugin stage, since the arrays can be
+        changed in place.
+        """
+        if self.status is not PoseStatus.OK:
+            return None
+        R, t, s = self.rotation, self.translation, self.size
+        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)) and np.all(np.isfinite(s))):
+            return "an ok pose must have finite rotation, translation, size"
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+            return "rotation must be a proper rotation matrix (R^T R = I, det 1)"
+        if np.any(s < 0):
+            return f"size must be non-negative, got {s}"
+        return None
+
+    def copy(self) -> ObjectPose:
+        """A copy whose arrays and extras dict are the copy's own."""
+        return replace(self, rotation=self.rotation.copy(), translation=self.translation.copy(),
+                       size=self.size.copy(), extras=dict(self.extras))
 
     @classmethod
     def failure(cls, category: str | None, status: PoseStatus, message: str,

@@ -49,7 +49,7 @@ from PIL import Image
 
 from priorpose.core.camera import CameraIntrinsics
 from priorpose.core.detection import Detection
-from priorpose.core.frame import RGBDFrame
+from priorpose.core.frame import RGBDFrame, decode_encoded_depth
 from priorpose.core.prior import NOCS_CATEGORIES
 from priorpose.data import safe_pickle
 from priorpose.errors import DatasetError, PriorPoseError
@@ -69,7 +69,6 @@ __all__ = [
 ]
 
 _BACKGROUND = 255
-_ENCODED_DEPTH_MISSING = 32001
 _SUFFIXES = ("color.png", "depth.png", "mask.png", "coord.png", "meta.txt")
 
 
@@ -222,9 +221,7 @@ def decode_depth(img: np.ndarray, source: str = "depth") -> np.ndarray:
     ``d[:, :, 1] * 256 + d[:, :, 2]`` of BGR, with 32001 meaning missing (returned as 0).
     """
     if img.ndim == 3 and img.shape[2] >= 3:
-        d = img[..., 1].astype(np.uint32) * 256 + img[..., 0].astype(np.uint32)
-        d[d == _ENCODED_DEPTH_MISSING] = 0
-        return d.astype(np.uint16)
+        return decode_encoded_depth(img)
     if img.ndim == 2 and img.dtype in (np.uint16, np.int32, np.uint32, np.int64):
         if img.size and (img.min() < 0 or img.max() > 65535):
             raise DatasetError(f"{source}: depth values outside uint16 range")

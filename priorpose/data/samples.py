@@ -24,8 +24,9 @@ import functools
 import zlib
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -34,10 +35,14 @@ from torch.utils.data import Dataset
 from priorpose.core.prior import NOCS_CATEGORIES, CategoryPrior, default_symmetry
 from priorpose.data.nocs_format import FrameRef, list_frames, read_frame
 from priorpose.errors import DatasetError, UnknownCategoryError
-from priorpose.geometry.rotations import rotation_about_axis
+from priorpose.eval.pose_errors import is_y_symmetric
+from priorpose.geometry.rotations import euler_xyz, rotation_about_axis
 from priorpose.observation import extract_observation
 
-__all__ = ["Augment", "ObjectSampleDataset", "canonicalize_symmetric_rotation"]
+if TYPE_CHECKING:
+    from priorpose.data.sample_cache import SampleCache, SampleCacheSpec
+
+__all__ = ["Augment", "ObjectSampleDataset", "RawSample", "canonicalize_symmetric_rotation"]
 
 
 def canonicalize_symmetric_rotation(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
@@ -123,12 +128,10 @@ class Augment:
 
     def geometry(self, s: dict[str, np.ndarray], rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Transform ``points, rotation, translation, size, scale, nocs, model`` (numpy)."""
-        from scipy.spatial.transform import Rotation
-
         R, t = s["rotation"], s["translation"]
         scale = float(s["scale"])
         a = np.radians(rng.uniform(-self.rotation_deg, self.rotation_deg, 3))
-        R_d = Rotation.from_euler("xyz", a).as_matrix()
+        R_d = euler_xyz(a)
         t_d = rng.uniform(-self.translation_m, self.translation_m, 3)
         k = rng.uniform(*self.scale_range, 3)
         stretch = R @ np.diag(k) @ R.T
@@ -147,22 +150,55 @@ class Augment:
         return points + n
 
     def color(self, crop: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
-        """Jitter a ``(3, S, S)`` float [0, 1] crop (brightness, contrast, saturation)."""
-        from kornia import enhance
+        """Jitter a ``(3, S, S)`` float [0, 1] crop (brightness, contrast, saturation).
 
-        x = crop[None]
-        x = enhance.adjust_brightness_accumulative(x, float(rng.uniform(1 - self.brightness,
-                                                                        1 + self.brightness)))
-        x = enhance.adjust_contrast(x, float(rng.uniform(1 - self.contrast, 1 + self.contrast)))
-        x = enhance.adjust_saturation(x, float(rng.uniform(1 - self.saturation,
-                                                           1 + self.saturation)))
-        return x[0].clamp(0, 1)
+        Brightness and contrast multiply the values (kornia's ``adjust_brightness_accumulative``
+        and ``adjust_contrast`` are both a product, so one product of the two factors, clamped
+        once); saturation blends each pixel with its luma (``gray + f (rgb - gray)``, kornia's
+        ``rgb_to_grayscale``), 4x cheaper than an HSV round trip and the same in effect for
+        factors near 1.
+        """
+        from kornia.color import rgb_to_grayscale
+
+        f = float(rng.uniform(1 - self.brightness, 1 + self.brightness)
+                  * rng.uniform(1 - self.contrast, 1 + self.contrast))
+        x = (crop * f).clamp_(0, 1)
+        gray = rgb_to_grayscale(x)
+        sat = float(rng.uniform(1 - self.saturation, 1 + self.saturation))
+        x = gray + sat * (x - gray)
+        return x.clamp_(0, 1)
 
 
 #: per-process index of each (root, subset, categories, min_points, frame list): reading every
 #: frame to index it takes ~20 ms per frame, paid once per process (ablations train many
 #: variants on one dataset). Files rewritten in place under the same names are not noticed.
-_INDEX_CACHE: dict[tuple, tuple[list, Counter]] = {}
+_INDEX_CACHE: dict[tuple, tuple[list, Counter, str]] = {}
+
+
+@dataclass(frozen=True, eq=False)
+class RawSample:
+    """One object's observation and labels before augmentation (what the sample cache keeps).
+
+    Attributes:
+        points: ``(N, 3)`` float32 observed points, camera frame, metres (no jitter).
+        n_unique: how many of ``points`` are distinct pixels (the rest repeat them).
+        crop: ``(S, S, 3)`` uint8 RGB crop.
+        crop_index: ``(N,)`` flattened crop pixel of each point.
+        rotation, translation, size, scale: the pose label (NOCS to camera; m).
+        model: ``(P, 3)`` NOCS model points of the instance.
+        handle_visible: the mug-handle flag of the label.
+    """
+
+    points: np.ndarray
+    n_unique: int
+    crop: np.ndarray
+    crop_index: np.ndarray
+    rotation: np.ndarray
+    translation: np.ndarray
+    size: np.ndarray
+    scale: float
+    model: np.ndarray
+    handle_visible: bool
 
 
 @dataclass(frozen=True)
@@ -191,6 +227,15 @@ class ObjectSampleDataset(Dataset):
             keeps every masked pixel); use the value inference will use.
         canonicalize_symmetric: canonicalize symmetric categories' rotation labels about y.
         seed: base seed of the per-item random draws.
+        hidden_handle_symmetric: treat a mug whose handle is not visible as symmetric about y
+            (as the evaluation does): its ``sym`` is 1 and its labels are canonicalized like
+            the symmetric categories', so neither the rotation nor the NOCS target asks for a
+            yaw the view does not show.
+        cache_dir: keep the object index of each root in this folder
+            (:mod:`priorpose.data.sample_cache`), so the next dataset over the same unchanged
+            frames starts without reading them; None keeps it in this process only.
+
+    :meth:`use_sample_cache` makes items come from a cache of extracted observations.
 
     Items (default collate stacks them): ``points (N,3) f32`` camera m, ``crop (3,S,S) f32``
     in [0, 1], ``crop_index (N,) i64``, ``category_id () i64``, ``prior (M,3) f32``,
@@ -213,6 +258,8 @@ class ObjectSampleDataset(Dataset):
         canonicalize_symmetric: bool = True,
         seed: int = 0,
         outlier_factor: float | None = None,
+        cache_dir: str | Path | None = None,
+        hidden_handle_symmetric: bool = False,
     ):
         if priors is None:
             from priorpose.core.prior import load_default_priors
@@ -230,17 +277,85 @@ class ObjectSampleDataset(Dataset):
         self.n_model_points, self.min_points = n_model_points, min_points
         self.augment, self.canonicalize, self.seed = augment, canonicalize_symmetric, seed
         self.outlier_factor = outlier_factor
+        self.hidden_handle_symmetric = hidden_handle_symmetric
         roots = [roots] if isinstance(roots, (str, Path)) else list(roots)
         self.skipped: Counter[str] = Counter()
         self.items: list[_Item] = []
+        self.fingerprints: list[str] = []
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
+        self._cache: SampleCache | None = None
         for root in roots:
             refs = list_frames(root, subset)
             key = (str(Path(root).resolve()), subset, self.categories, min_points, tuple(refs))
             if key not in _INDEX_CACHE:
-                _INDEX_CACHE[key] = self._index(refs)
-            cached_items, cached_skipped = _INDEX_CACHE[key]
+                _INDEX_CACHE[key] = self._index_cached(Path(root), subset, refs)
+            cached_items, cached_skipped, fingerprint = _INDEX_CACHE[key]
             self.items += cached_items
             self.skipped.update(cached_skipped)
+            self.fingerprints.append(fingerprint)
+
+    def _index_cached(self, root: Path, subset: str | None, refs: Sequence[FrameRef]
+                      ) -> tuple[list[_Item], Counter[str], str]:
+        """:meth:`_index`, read from / written to ``cache_dir`` when there is one."""
+        from priorpose.data import sample_cache as sc
+
+        fingerprint = sc.frames_fingerprint(refs)
+        if self.cache_dir is None:
+            return (*self._index(refs), fingerprint)
+        path = sc.index_cache_path(self.cache_dir, root, subset, fingerprint, self.categories,
+                                   self.min_points)
+        stored = sc.read_index(path)
+        if stored is not None and all(0 <= r < len(refs) for r, _, _ in stored[0]):
+            items = [_Item(refs[r], int(iid), str(cat)) for r, iid, cat in stored[0]]
+            return items, Counter(stored[1]), fingerprint
+        items, skipped = self._index(refs)
+        number = {ref: i for i, ref in enumerate(refs)}
+        sc.write_index(path, [(number[it.ref], it.instance_id, it.category) for it in items],
+                       dict(skipped))
+        return items, skipped, fingerprint
+
+    def use_sample_cache(self, cache_dir: str | Path | None = None, variants: int = 4,
+                         pool_factor: float = 2.0, workers: int = 1, progress: bool = True
+                         ) -> SampleCache:
+        """Serve items from a cache of extracted observations (built first when absent).
+
+        Args:
+            cache_dir: the cache folder (default: this dataset's ``cache_dir``, else
+                :func:`~priorpose.data.sample_cache.default_cache_dir`).
+            variants: observations cached per object when the augmentation perturbs masks
+                (the exact mask plus ``variants - 1`` perturbed ones); 1 otherwise.
+            pool_factor: points cached per variant, times ``n_points``.
+            workers: processes that build the cache.
+            progress: a progress bar while building.
+
+        Returns:
+            The cache (also kept by the dataset). See :mod:`priorpose.data.sample_cache` for
+            what is cached and how items are drawn from it.
+        """
+        from priorpose.data.sample_cache import SampleCache, default_cache_dir
+
+        folder = Path(cache_dir) if cache_dir is not None else (self.cache_dir
+                                                                or default_cache_dir())
+        spec = self.sample_cache_spec(variants, pool_factor)
+        self._cache = SampleCache.open_or_build(self, spec, folder, workers, progress)
+        return self._cache
+
+    def sample_cache_spec(self, variants: int = 4, pool_factor: float = 2.0) -> SampleCacheSpec:
+        """What :meth:`use_sample_cache` would cache (its size: ``spec.bytes_per_item()``)."""
+        from priorpose.data.sample_cache import SampleCacheSpec
+
+        aug = self.augment
+        dil, ero = (aug.mask_dilate_px, aug.mask_erode_px) if aug is not None else (0, 0)
+        perturbs = aug is not None and aug.mask_prob > 0 and (dil > 0 or ero > 0)
+        return SampleCacheSpec(
+            fingerprints=tuple(self.fingerprints), categories=self.categories,
+            min_points=self.min_points, n_points=self.n_points,
+            pool_points=max(self.n_points, int(round(pool_factor * self.n_points))),
+            crop_size=self.crop_size, outlier_factor=self.outlier_factor,
+            n_model_points=self.n_model_points, variants=max(1, variants) if perturbs else 1,
+            mask_dilate_px=dil if perturbs else 0, mask_erode_px=ero if perturbs else 0,
+            seed=self.seed,
+        )
 
     def _index(self, refs: Sequence[FrameRef]) -> tuple[list[_Item], Counter[str]]:
         """The usable objects of ``refs`` and the counts of the skipped ones, by reason."""
@@ -286,39 +401,81 @@ class ObjectSampleDataset(Dataset):
         idx = rng.choice(len(pts), n, replace=len(pts) < n)
         return np.asarray(pts[idx], dtype=np.float64)
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        item = self.items[index]
+    def _rng(self, index: int) -> np.random.Generator:
         if self.augment is None:
-            rng = np.random.default_rng((self.seed, index))
-        else:  # differs per epoch and DataLoader worker (torch reseeds those)
-            rng = np.random.default_rng((self.seed, index, torch.initial_seed() % 2**32,
-                                         int(torch.randint(0, 2**31, ()).item())))
+            return np.random.default_rng((self.seed, index))
+        # differs per epoch and DataLoader worker (torch reseeds those)
+        return np.random.default_rng((self.seed, index, torch.initial_seed() % 2**32,
+                                      int(torch.randint(0, 2**31, ()).item())))
+
+    def observe(self, index: int, rng: np.random.Generator, mask_perturb: bool | None = None,
+                n_points: int | None = None) -> RawSample:
+        """Read item ``index`` from its frame: the observation and its labels, unaugmented.
+
+        Args:
+            index: the item.
+            rng: draws the mask perturbation and the point sample.
+            mask_perturb: None draws whether to perturb the mask (``augment.mask_prob``);
+                True always perturbs it (when the augmentation has a perturbation), False never.
+            n_points: points to sample (default ``self.n_points``).
+        """
+        item = self.items[index]
         fr = self._frame(item.ref)
         obj = next(o for o in fr.objects if o.instance_id == item.instance_id)
-        mask = fr.instance_mask == obj.instance_id
-        if self.augment is not None:
-            mask = self.augment.mask(mask, rng)
-        obs = extract_observation(fr.frame.color, fr.frame.depth, fr.frame.intrinsics, mask,
-                                  self.n_points, self.crop_size, rng, self.min_points,
-                                  outlier_factor=self.outlier_factor)
+        exact = fr.instance_mask == obj.instance_id
+        masks = [exact]
+        if self.augment is not None and mask_perturb is not False:
+            aug = self.augment
+            if mask_perturb:
+                aug = replace(aug, mask_prob=1.0)
+            masks.insert(0, aug.mask(exact, rng))
+        obs = None
+        for mask in masks:  # an erosion can leave too few valid pixels: the exact mask then
+            obs = extract_observation(fr.frame.color, fr.frame.depth, fr.frame.intrinsics,
+                                      mask, n_points or self.n_points, self.crop_size, rng,
+                                      self.min_points, outlier_factor=self.outlier_factor)
+            if obs is not None:
+                break
         if obs is None:  # cannot happen for indexed items unless the files changed
             raise DatasetError(f"{item.ref.prefix}: object {obj.instance_id} lost its points")
         assert obj.rotation is not None and obj.translation is not None and obj.size is not None
-        R, t = obj.rotation.astype(np.float64), obj.translation.astype(np.float64)
         scale = float(obj.scale) if obj.scale else float(np.linalg.norm(obj.size))
-        p = obs.points.astype(np.float64)
-        s = {"points": p, "rotation": R, "translation": t, "size": obj.size.astype(np.float64),
-             "scale": np.float64(scale), "nocs": (p - t) @ R / scale,
-             "model": self._model(obj.model_points, f"{item.ref.subset}/{obj.model_id}")}
+        return RawSample(
+            points=obs.points, n_unique=min(obs.n_valid, len(obs.points)), crop=obs.crop,
+            crop_index=obs.crop_index, rotation=obj.rotation.astype(np.float64),
+            translation=obj.translation.astype(np.float64), size=obj.size.astype(np.float64),
+            scale=scale, model=self._model(obj.model_points, f"{item.ref.subset}/{obj.model_id}"),
+            handle_visible=bool(obj.handle_visible),
+        )
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        rng = self._rng(index)
+        if self._cache is not None:
+            raw = self._cache.raw(index, rng, self.n_points,
+                                  self.augment.mask_prob if self.augment is not None else 0.0)
+        else:
+            raw = self.observe(index, rng)
+        return self.finish(index, raw, rng)
+
+    def finish(self, index: int, raw: RawSample, rng: np.random.Generator
+               ) -> dict[str, torch.Tensor]:
+        """Labels, augmentation and canonicalization of a raw sample: the training item."""
+        item = self.items[index]
+        p = raw.points.astype(np.float64)
+        R, t, scale = raw.rotation, raw.translation, raw.scale
+        s = {"points": p, "rotation": R, "translation": t, "size": raw.size,
+             "scale": np.float64(scale), "nocs": (p - t) @ R / scale, "model": raw.model}
         if self.augment is not None:
             s = self.augment.geometry(s, rng)
             s["points"] = self.augment.jitter(s["points"], rng)
-        if self.canonicalize and self.sym[item.category]:
+        sym = self.sym[item.category] or int(
+            self.hidden_handle_symmetric and is_y_symmetric(item.category, int(raw.handle_visible)))
+        if self.canonicalize and sym:
             R_y = canonicalize_symmetric_rotation(s["rotation"], s["translation"])
             s["rotation"] = s["rotation"] @ R_y
             s["nocs"] = s["nocs"] @ R_y  # n' = R_y^T n, row vectors
             s["model"] = s["model"] @ R_y
-        crop = torch.from_numpy(np.array(obs.crop)).permute(2, 0, 1).float() / 255.0
+        crop = torch.from_numpy(np.array(raw.crop)).permute(2, 0, 1).float() / 255.0
         if self.augment is not None:
             crop = self.augment.color(crop, rng)
 
@@ -328,7 +485,7 @@ class ObjectSampleDataset(Dataset):
         return {
             "points": f32(s["points"]),
             "crop": crop,
-            "crop_index": torch.as_tensor(obs.crop_index, dtype=torch.int64),
+            "crop_index": torch.as_tensor(np.asarray(raw.crop_index), dtype=torch.int64),
             "category_id": torch.tensor(self.categories.index(item.category), dtype=torch.int64),
             "prior": torch.from_numpy(self.priors[item.category]),
             "rotation": f32(s["rotation"]),
@@ -337,6 +494,6 @@ class ObjectSampleDataset(Dataset):
             "scale": f32(s["scale"]),
             "nocs": f32(s["nocs"]),
             "model": f32(s["model"]),
-            "handle_visible": torch.tensor(bool(obj.handle_visible)),
-            "sym": torch.tensor(self.sym[item.category], dtype=torch.int64),
+            "handle_visible": torch.tensor(bool(raw.handle_visible)),
+            "sym": torch.tensor(sym, dtype=torch.int64),
         }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -113,7 +114,10 @@ class PoseEstimator:
         return sorted(self.priors)
 
     def _observe(self, frame: RGBDFrame, det: Detection, index: int) -> ObjectObservation | None:
-        rng = np.random.default_rng([self.config.seed, index])
+        # seeded by the mask itself, not by its place in the list: an object's points (and so
+        # its pose) do not change when other detections are added, removed or reordered
+        key = zlib.crc32(np.packbits(np.asarray(det.mask, dtype=bool)).tobytes())
+        rng = np.random.default_rng([self.config.seed, key])
         return extract_observation(frame.color, frame.depth, frame.intrinsics, det.mask,
                                    n_points=self.n_points, crop_size=self.crop_size, rng=rng,
                                    min_points=self.config.min_points,
@@ -167,10 +171,14 @@ class PoseEstimator:
                 continue
             observations[i] = obs
 
-        detections = self._classify(frame, detections, observations)
+        failed: dict[int, ObjectPose] = {}
+        detections = self._classify(frame, detections, observations, failed)
 
         todo: list[int] = []
         for i in sorted(observations):
+            if i in failed:
+                results[i] = failed[i]
+                continue
             cat = detections[i].category
             if cat not in self.priors:
                 results[i] = ObjectPose.failure(
@@ -193,7 +201,9 @@ class PoseEstimator:
         return results  # type: ignore[return-value]
 
     def _classify(self, frame: RGBDFrame, detections: list[Detection],
-                  observations: dict[int, ObjectObservation]) -> list[Detection]:
+                  observations: dict[int, ObjectObservation],
+                  failed: dict[int, ObjectPose]) -> list[Detection]:
+        """Categories for the detections without one; a classifier failure goes to ``failed``."""
         unlabeled = [i for i in sorted(observations) if detections[i].category is None]
         if not unlabeled:
             return detections
@@ -208,17 +218,30 @@ class PoseEstimator:
                                  [observations[i] for i in unlabeled],
                                  [placeholder] * len(unlabeled),
                                  [self.priors[placeholder]] * len(unlabeled))
-        labels = self.classifier.classify(batch)
-        out = list(detections)
-        for i, (cat, score) in zip(unlabeled, labels):
-            out[i] = detections[i].with_category(cat, detections[i].score * float(score))
+        try:
+            labels = list(self.classifier.classify(batch))
+            if len(labels) != len(unlabeled):
+                raise RuntimeError(f"returned {len(labels)} labels for {len(unlabeled)} objects")
+            out = list(detections)
+            for i, (cat, score) in zip(unlabeled, labels):
+                if not isinstance(cat, str) or not np.isfinite(float(score)):
+                    raise RuntimeError(f"returned the label {(cat, score)!r}")
+                out[i] = detections[i].with_category(cat, detections[i].score * float(score))
+        except Exception as e:
+            # the unlabeled objects cannot be estimated; the labeled ones are unaffected
+            why = f"classifier {type(self.classifier).__name__} failed: {type(e).__name__}: {e}"
+            for i in unlabeled:
+                failed[i] = ObjectPose.failure(None, PoseStatus.BACKEND_FAILED, why,
+                                               detections[i].score)
+            return detections
         return out
 
     def _run_backend(self, batch: ObservationBatch) -> list[ObjectPose]:
-        poses = self.backend.estimate(batch)
+        poses = list(self.backend.estimate(batch))
         if len(poses) != len(batch):
             raise RuntimeError(f"backend returned {len(poses)} poses for {len(batch)} objects")
-        return poses
+        return [_checked(p, batch.categories[j], batch.detections[j].score,
+                         f"backend {self.backend.name!r}") for j, p in enumerate(poses)]
 
     def _estimate(self, batch: ObservationBatch) -> list[ObjectPose]:
         t0 = time.perf_counter()
@@ -240,7 +263,50 @@ class PoseEstimator:
         if self.refiner is not None:
             ok = [j for j, p in enumerate(poses) if p.ok]
             if ok:
-                refined = self.refiner.refine(batch.subset(ok), [poses[j] for j in ok])
-                for j, p in zip(ok, refined):
-                    poses[j] = p
+                self._refine(batch, poses, ok)
         return poses
+
+    def _refine(self, batch: ObservationBatch, poses: list[ObjectPose], ok: list[int]) -> None:
+        """Refine ``poses[j]`` for ``j`` in ``ok`` in place of the list.
+
+        The refiner gets copies: an object whose refinement raises, or returns something
+        that is not a valid pose, keeps its unrefined pose with the reason in
+        ``extras["refine_error"]``; the other objects keep their refinements.
+        """
+        name = type(self.refiner).__name__
+
+        def keep(j: int, why: str) -> None:
+            poses[j] = poses[j].replace(extras={**poses[j].extras, "refine_error": why})
+
+        try:
+            refined = list(self.refiner.refine(batch.subset(ok), [poses[j].copy() for j in ok]))
+            if len(refined) != len(ok):
+                raise RuntimeError(f"returned {len(refined)} poses for {len(ok)} objects")
+        except Exception as e:
+            if len(ok) > 1:  # find the object that breaks it
+                for j in ok:
+                    self._refine(batch, poses, [j])
+                return
+            keep(ok[0], f"refiner {name} failed: {type(e).__name__}: {e}")
+            return
+        for j, p in zip(ok, refined):
+            why = ("is not an ObjectPose" if not isinstance(p, ObjectPose) else
+                   "is not ok" if not p.ok else p.problem())
+            if why is None:
+                poses[j] = p
+            else:
+                keep(j, f"refiner {name} returned a pose that {why}")
+
+
+def _checked(pose: Any, category: str, score: float, source: str) -> ObjectPose:
+    """``pose`` if it is a valid :class:`ObjectPose`, else a failure saying what ``source``
+    returned instead."""
+    if not isinstance(pose, ObjectPose):
+        return ObjectPose.failure(category, PoseStatus.BACKEND_FAILED,
+                                  f"{source} returned a {type(pose).__name__}, not an ObjectPose",
+                                  score)
+    problem = pose.problem()
+    if problem is not None:
+        return ObjectPose.failure(category, PoseStatus.BACKEND_FAILED,
+                                  f"{source} returned an invalid pose: {problem}", score)
+    return pose

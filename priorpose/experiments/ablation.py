@@ -157,7 +157,7 @@ def _train_overrides(v: Variant, seed: int, s: AblationSettings, priors: Path | 
          f"train.steps={s.steps}", f"train.batch_size={s.batch_size}", f"train.seed={seed}",
          "train.val_every=0", "train.eval_map=false", "train.progress=false",
          f"train.checkpoint_every={max(1, min(100, s.steps))}", "train.keep_every=0",
-         "data.group_by_frame=true", "data.num_workers=0", *v.overrides, *s.extra]
+         "data.group_by_frame=false", "data.num_workers=0", *v.overrides, *s.extra]
     if priors is not None:
         o.append(f"data.priors_dir={priors}")
     return o

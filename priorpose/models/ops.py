@@ -49,6 +49,7 @@ def square_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return d.clamp_min(0.0)
 
 
+@torch.compiler.disable  # a k-step loop: unrolled by the compiler, it only costs compile time
 def farthest_point_sampling(points: torch.Tensor, k: int) -> torch.Tensor:
     """Indices ``(B, k)`` of a farthest-point subset of each cloud ``(B, N, 3)``.
 
@@ -81,15 +82,21 @@ def knn(query: torch.Tensor, ref: torch.Tensor, k: int) -> tuple[torch.Tensor, t
         ref: ``(B, N, 3)`` reference points, ``k <= N``.
 
     Returns:
-        ``dist2`` ``(B, S, k)`` squared distances, ascending, and ``idx`` ``(B, S, k)`` into ``ref``.
+        ``dist2`` ``(B, S, k)`` squared distances, ascending, and ``idx`` ``(B, S, k)`` into
+        ``ref``. The neighbours are chosen on the fast expanded-form distances; the returned
+        distances are recomputed from the points (exact to float rounding).
     """
     _check_cloud(query, "query")
     _check_cloud(ref, "ref")
     if not 0 < k <= ref.shape[1]:
         raise InvalidInputError(f"k must be in [1, {ref.shape[1]}], got {k}")
     d = square_distance(query, ref)
-    dist2, idx = torch.topk(d, k, dim=-1, largest=False, sorted=True)
-    return dist2, idx
+    _, idx = torch.topk(d, k, dim=-1, largest=False, sorted=True)
+    # the expanded form loses precision to cancellation (|a|^2 + |b|^2 - 2ab in float32, whose
+    # rounding depends on the CPU's matmul blocking): recompute the k kept distances exactly
+    dist2 = ((gather_points(ref, idx) - query.unsqueeze(2)) ** 2).sum(-1)
+    dist2, order = torch.sort(dist2, dim=-1, stable=True)
+    return dist2, torch.gather(idx, -1, order)
 
 
 def ball_query(centres: torch.Tensor, points: torch.Tensor, radius: float, nsample: int) -> torch.Tensor:

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from priorpose.core.prior import CategoryPrior
-from priorpose.errors import ConfigError, UnknownBackendError
+from priorpose.errors import ConfigError, PluginError, PriorPoseError, UnknownBackendError
 
 __all__ = ["BuildContext", "ComponentEntry", "Registry", "config_factory"]
 
@@ -97,6 +97,7 @@ class Registry:
         Raises:
             UnknownBackendError: no such component (the message lists the registered ones).
             ConfigError: a parameter is not accepted by the factory (the valid ones are listed).
+            PluginError: the factory raised something else (its exception is the cause).
         """
         entry = self.get(name)
         params = dict(params or {})
@@ -109,7 +110,13 @@ class Registry:
                     f"unknown parameter(s) {unknown} for {self.kind} {name!r}. "
                     f"Valid: {entry.parameters()}"
                 )
-        return entry.factory(context, **params)
+        try:
+            return entry.factory(context, **params)
+        except PriorPoseError:
+            raise
+        except Exception as e:  # a plugin's own bug: name it, keep the cause
+            raise PluginError(f"{self.kind} {name!r} failed to build: {type(e).__name__}: "
+                              f"{e}") from e
 
 
 def config_factory(config_cls: type, build: Callable[[BuildContext, Any], Any],

@@ -6,13 +6,16 @@ work without them.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from torch import nn
 from torch.utils.data import Dataset
 
 from priorpose.errors import ConfigError
 from priorpose.train.config import DataConfig, RunConfig, dataclass_from_dict
+
+if TYPE_CHECKING:
+    from priorpose.data.samples import ObjectSampleDataset
 
 __all__ = ["resolve_model_config", "build_model", "build_loss", "build_datasets"]
 
@@ -69,6 +72,8 @@ def build_datasets(data: DataConfig, model_cfg: Any, seed: int) -> tuple[Dataset
         n_prior_points=model_cfg.n_prior,
         seed=seed,
         outlier_factor=data.outlier_factor,
+        cache_dir=data.cache_folder(),
+        hidden_handle_symmetric=data.hidden_handle_symmetric,
     )
     augment = Augment(mask_prob=data.mask_prob, mask_dilate_px=data.mask_dilate_px,
                       mask_erode_px=data.mask_erode_px) if data.augment else None
@@ -79,11 +84,36 @@ def build_datasets(data: DataConfig, model_cfg: Any, seed: int) -> tuple[Dataset
             f"no training samples in {data.train_roots} (subset {data.train_subset!r}); "
             f"skipped: {dict(train.skipped)}"
         )
+    if data.cache_folder() is not None:
+        _use_sample_cache(train, data)
     val = None
     if data.val_roots:
         val = ObjectSampleDataset(data.val_roots, subset=data.val_subset or None, augment=None,
                                   **common)
     return train, val
+
+
+def _use_sample_cache(train: ObjectSampleDataset, data: DataConfig) -> None:
+    """Serve ``train`` from its sample cache, unless that would not fit on the disk."""
+    import os
+    import shutil
+    import warnings
+
+    folder = data.cache_folder()
+    assert folder is not None
+    folder.mkdir(parents=True, exist_ok=True)
+    v = data.sample_cache_variants
+    need = len(train) * train.sample_cache_spec(v).bytes_per_item()
+    free = shutil.disk_usage(folder).free
+    if need > 0.8 * free:
+        warnings.warn(
+            f"the sample cache of {len(train)} objects needs ~{need / 2**30:.1f} GiB and "
+            f"{folder} has {free / 2**30:.1f} GiB free: training reads the frames instead "
+            "(slower). Set data.sample_cache to a folder with more room, or 'off'.",
+            stacklevel=3,
+        )
+        return
+    train.use_sample_cache(folder, variants=v, workers=max(1, min(os.cpu_count() or 1, 8)))
 
 
 def describe(config: RunConfig) -> str:

@@ -63,7 +63,17 @@ class DataConfig:
             estimator's ``outlier_factor`` to the same value.
         group_by_frame: draw the objects of a frame consecutively (see
             :class:`~priorpose.train.distributed.SeededShardSampler`); about 2x faster data
-            loading, batches hold whole frames. False: an object-level shuffle.
+            loading, batches hold whole frames. False: an object-level shuffle. Without
+            effect on speed when the sample cache is on.
+        hidden_handle_symmetric: mugs whose handle is hidden are trained as symmetric about y
+            (rotation loss and canonical labels), as the evaluation scores them.
+        sample_cache: ``"auto"`` (or true: the default folder,
+            :func:`~priorpose.data.sample_cache.default_cache_dir`), a folder, or ``"off"``
+            (or false):
+            where the training set's object index and extracted observations are cached
+            (:mod:`priorpose.data.sample_cache`); the index of the validation set too.
+        sample_cache_variants: observations cached per object when masks are perturbed (the
+            exact mask plus this minus one perturbed masks).
     """
 
     train_roots: list[str] = field(default_factory=lambda: ["data/synthnocs/train"])
@@ -81,6 +91,29 @@ class DataConfig:
     mask_dilate_px: int = 0
     mask_erode_px: int = 0
     outlier_factor: float | None = None
+    hidden_handle_symmetric: bool = False
+    sample_cache: str | bool = "auto"
+    sample_cache_variants: int = 4
+
+    def __post_init__(self) -> None:
+        if isinstance(self.sample_cache, bool):  # YAML reads a bare off/false as False
+            self.sample_cache = "auto" if self.sample_cache else "off"
+        if not isinstance(self.sample_cache, str) or not self.sample_cache:
+            raise ConfigError("data.sample_cache must be 'auto', 'off' or a folder, got "
+                              f"{self.sample_cache!r}")
+        if self.sample_cache_variants < 1:
+            raise ConfigError("data.sample_cache_variants must be >= 1, got "
+                              f"{self.sample_cache_variants}")
+
+    def cache_folder(self) -> Path | None:
+        """The sample-cache folder this config names, or None for ``"off"``."""
+        if self.sample_cache == "off":
+            return None
+        if self.sample_cache == "auto":
+            from priorpose.data.sample_cache import default_cache_dir
+
+            return default_cache_dir()
+        return Path(self.sample_cache)
 
 
 @dataclass
@@ -96,7 +129,10 @@ class TrainConfig:
         warmup_steps: linear warm-up from 0 to ``lr``.
         min_lr_ratio: the cosine ends at ``lr * min_lr_ratio``.
         grad_clip: max global gradient norm (0 disables clipping).
-        amp: ``"off"``, ``"bf16"`` or ``"fp16"``; used on CUDA only (CPU always runs fp32).
+        amp: ``"off"``, ``"bf16"`` or ``"fp16"``. On CUDA as named; on a CPU ``"bf16"``
+            autocasts where the CPU has native bf16 (AVX512-BF16 or AMX,
+            :func:`~priorpose.train.trainer.cpu_supports_bf16`) and runs fp32 elsewhere;
+            ``"fp16"`` is CUDA only.
         seed: seeds data order, augmentation and initialisation.
         deterministic: ``torch.use_deterministic_algorithms`` (CPU runs are deterministic anyway).
         checkpoint_every: steps between checkpoints (``last``).
@@ -107,6 +143,11 @@ class TrainConfig:
         eval_map: also compute NOCS mAP during validation (needs ``priorpose.eval``).
         progress: show a tqdm progress bar (rank 0 only).
         find_unused_parameters: DDP option; needed when a loss toggle leaves a head unused.
+        max_minutes: stop (with a checkpoint) once this call of ``fit`` has trained for this
+            many wall-clock minutes, wherever the schedule is (0: no limit). A safety stop for
+            a time budget: size ``steps`` to the budget so that the schedule ends in time.
+        compile: wrap the model in ``torch.compile`` (inductor) for training; farthest point
+            sampling stays eager. Costs a compile at start (about a minute on a CPU).
         init_from: weights to start from (fine-tuning): a run folder, checkpoint folder or
             ``.safetensors`` file of the same architecture. The optimizer and schedule start
             fresh; a resumed run takes its own checkpoint instead.
@@ -132,6 +173,8 @@ class TrainConfig:
     progress: bool = True
     find_unused_parameters: bool = True
     init_from: str | None = None
+    compile: bool = False
+    max_minutes: float = 0.0
 
     def __post_init__(self) -> None:
         if self.amp not in ("off", "bf16", "fp16"):

@@ -43,7 +43,7 @@ from priorpose.train.checkpoint import (
 from priorpose.train.config import RunConfig, TrainConfig
 from priorpose.train.distributed import DistInfo, SeededShardSampler, mix_seed
 
-__all__ = ["Trainer", "TrainResult", "lr_factor", "RESUME_MUTABLE_KEYS"]
+__all__ = ["Trainer", "TrainResult", "lr_factor", "cpu_supports_bf16", "RESUME_MUTABLE_KEYS"]
 
 LossFn = Callable[[Mapping[str, Any], Mapping[str, Any]], Mapping[str, torch.Tensor]]
 
@@ -52,7 +52,17 @@ RESUME_MUTABLE_KEYS = frozenset({
     "train.progress", "train.log_every", "train.val_every", "train.eval_map",
     "train.checkpoint_every", "train.keep_every", "train.keep_last",
     "data.num_workers", "data.val_roots", "data.val_subset", "data.max_val_samples",
+    "train.max_minutes", "train.compile",
 })
+
+
+def cpu_supports_bf16() -> bool:
+    """Whether this CPU computes bf16 natively (AVX512-BF16 or AMX); else bf16 is emulated and
+    slower than fp32, so ``train.amp: bf16`` trains in fp32 on it."""
+    try:
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    except AttributeError:  # a torch without the probes
+        return False
 
 
 def lr_factor(step: int, total: int, warmup: int, min_ratio: float) -> float:
@@ -190,7 +200,7 @@ class Trainer:
         )
         cuda = self.device.type == "cuda"
         self.amp_dtype = None
-        if cuda and tc.amp == "bf16":
+        if tc.amp == "bf16" and (cuda or cpu_supports_bf16()):
             self.amp_dtype = torch.bfloat16
         elif cuda and tc.amp == "fp16":
             self.amp_dtype = torch.float16
@@ -285,7 +295,7 @@ class Trainer:
                 old = rd.fieldnames or []
                 rows = [r for r in rd if int(r.get("step", 0) or 0) <= self.step]
             fields = old + [k for k in fields if k not in old]
-        f = open(path, "w", newline="")  # noqa: SIM115 - closed in fit()
+        f = open(path, "w+", newline="")  # noqa: SIM115 - closed in fit()
         w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
@@ -400,6 +410,8 @@ class Trainer:
                 device_ids=[self.device.index] if self.device.type == "cuda" else None,
                 find_unused_parameters=self.tc.find_unused_parameters,
             )
+        if self.tc.compile:
+            self._wrapped = torch.compile(self._wrapped)
         start = self.step
         stop = min(self.tc.steps, max_steps) if max_steps is not None else self.tc.steps
         log = self._open_log("log.csv", ["step", "epoch", "lr", "samples_per_s", "time_s"])
@@ -428,11 +440,10 @@ class Trainer:
                         sps = n_win * global_bs / max(now - t_win, 1e-9)
                         t_win, n_win = now, 0
                         if log is not None:
-                            log[1].writerow({"step": self.step, "epoch": epoch,
-                                             "lr": self.scheduler.get_last_lr()[0],
-                                             "samples_per_s": round(sps, 3),
-                                             "time_s": round(now - t0, 3), **losses})
-                            log[0].flush()
+                            self._write_row(log, {"step": self.step, "epoch": epoch,
+                                                  "lr": self.scheduler.get_last_lr()[0],
+                                                  "samples_per_s": round(sps, 3),
+                                                  "time_s": round(now - t0, 3), **losses})
                         if bar is not None:
                             bar.set_postfix(loss=f"{losses['total']:.4f}",
                                             samples_s=f"{sps:.1f}", refresh=False)
@@ -441,10 +452,13 @@ class Trainer:
                     if self.tc.val_every and self.step % self.tc.val_every == 0:
                         val = self._validate_main()
                         if val_log is not None and val:
-                            self._write_val(val_log, val)
-                    if self.step % self.tc.checkpoint_every == 0 or self.step == stop:
+                            self._write_row(val_log, {"step": self.step, **val})
+                    out_of_time = self._out_of_time(t0)
+                    if (self.step % self.tc.checkpoint_every == 0 or self.step == stop
+                            or out_of_time):
                         last_ckpt = self.save_checkpoint() or last_ckpt
-                    if self.step >= stop:
+                    if self.step >= stop or out_of_time:
+                        stop = self.step
                         break
         finally:
             if bar is not None:
@@ -458,21 +472,39 @@ class Trainer:
         return TrainResult(self.step, start, last_ckpt, losses,
                            (self.step - start) * global_bs / max(elapsed, 1e-9), val)
 
+    def _out_of_time(self, t0: float) -> bool:
+        """``train.max_minutes`` is reached (the same answer on every rank)."""
+        if self.tc.max_minutes <= 0:
+            return False
+        late = time.perf_counter() - t0 >= 60.0 * self.tc.max_minutes
+        if self.dist.world_size > 1:
+            flag = torch.tensor([float(late)], device=self.device if self.device.type == "cuda"
+                                else "cpu")
+            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+            late = bool(flag.item() > 0)
+        return late
+
     def _validate_main(self) -> dict[str, float]:
         val = self.validate() if self.dist.is_main else {}
         if self.dist.world_size > 1:
             dist.barrier()
         return val
 
-    def _write_val(self, val_log: tuple[Any, csv.DictWriter], val: dict[str, float]) -> None:
-        f, w = val_log
-        missing = [k for k in val if k not in (w.fieldnames or [])]
-        if missing:  # first validation defines the columns; rewrite header once
+    @staticmethod
+    def _write_row(log: tuple[Any, csv.DictWriter], row: dict[str, Any]) -> None:
+        """Append ``row`` to a CSV log; new keys extend the header, keeping the rows so far."""
+        f, w = log
+        missing = [k for k in row if k not in (w.fieldnames or [])]
+        if missing:
+            f.flush()
+            f.seek(0)
+            kept = list(csv.DictReader(f))
             f.seek(0)
             f.truncate()
-            w.fieldnames = list(w.fieldnames or ["step"]) + missing
+            w.fieldnames = list(w.fieldnames or []) + missing
             w.writeheader()
-        w.writerow({"step": self.step, **val})
+            w.writerows(kept)
+        w.writerow(row)
         f.flush()
 
 

@@ -8,9 +8,9 @@ data:
   n_points: null        # null: the model's n_obs (512 for cpu-small)
   crop_size: null       # null: the model's crop_size (96 for cpu-small)
   augment: true
-  num_workers: 1
+  num_workers: 0        # in-process loading from the sample cache (~3 ms per item)
   max_val_samples: 128
-  group_by_frame: true  # decode each frame once for its objects (docs/training.md)
+  group_by_frame: false # the sample cache makes grouping unnecessary (docs/training.md)
 model:
   preset: cpu-small
   variant: serial

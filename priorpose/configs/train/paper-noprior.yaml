@@ -11,7 +11,7 @@ data:
   augment: true
   num_workers: 8
   max_val_samples: 1024
-  group_by_frame: true  # decode each frame once for its objects (docs/training.md)
+  group_by_frame: false # the sample cache makes grouping unnecessary (docs/training.md)
 model:
   preset: paper
   variant: noprior
