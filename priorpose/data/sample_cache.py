@@ -148,11 +148,16 @@ class SampleCacheSpec:
 _BUILD_DS: ObjectSampleDataset | None = None
 
 
-def _init_worker(ds: ObjectSampleDataset) -> None:
+def _use_dataset(ds: ObjectSampleDataset | None) -> None:
     global _BUILD_DS
     _BUILD_DS = ds
+
+
+def _init_worker(ds: ObjectSampleDataset) -> None:
+    """A build worker: the dataset to extract from, one torch thread."""
     import torch
 
+    _use_dataset(ds)
     torch.set_num_threads(1)
 
 
@@ -245,7 +250,7 @@ class SampleCache:
                 results: Iterator = pool.imap_unordered(_extract, tasks, chunksize=4)
             else:
                 pool = None
-                _init_worker.__globals__["_BUILD_DS"] = ds
+                _use_dataset(ds)
                 results = map(_extract, tasks)
             try:
                 for chunk in results:
@@ -265,7 +270,7 @@ class SampleCache:
                 if pool is not None:
                     pool.terminate()
                     pool.join()
-                _init_worker.__globals__["_BUILD_DS"] = None
+                _use_dataset(None)
                 if bar is not None:
                     bar.close()
             for a in arr.values():
