@@ -113,7 +113,7 @@ class PoseEstimator:
         """The categories this estimator has priors for."""
         return sorted(self.priors)
 
-    def _observe(self, frame: RGBDFrame, det: Detection, index: int) -> ObjectObservation | None:
+    def _observe(self, frame: RGBDFrame, det: Detection) -> ObjectObservation | None:
         # seeded by the mask itself, not by its place in the list: an object's points (and so
         # its pose) do not change when other detections are added, removed or reordered
         key = zlib.crc32(np.packbits(np.asarray(det.mask, dtype=bool)).tobytes())
@@ -162,7 +162,7 @@ class PoseEstimator:
                 results[i] = ObjectPose.failure(det.category, PoseStatus.EMPTY_MASK,
                                                 "the mask is empty", det.score)
                 continue
-            obs = self._observe(frame, det, i)
+            obs = self._observe(frame, det)
             if obs is None:
                 n = int((det.mask & frame.valid_depth).sum())
                 results[i] = ObjectPose.failure(

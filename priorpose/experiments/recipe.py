@@ -65,8 +65,8 @@ def _render(root: Path, split: str, frames: int, workers: int) -> dict[str, Any]
     return generate(root, replace(SYNTHNOCS[split], frames=frames), workers, False, "SynthNOCS")
 
 
-def _samples_per_s(log: Path, skip: int) -> float:
-    """Samples/s over the logged steps after ``skip``, from a run's ``log.csv``."""
+def _steps_per_s(log: Path, skip: int) -> float:
+    """Steps/s over the logged steps after ``skip``, from a run's ``log.csv``."""
     with open(log) as f:
         rows = [(int(r["step"]), float(r["time_s"])) for r in csv.DictReader(f)]
     rows = [r for r in rows if r[0] > skip] or rows
@@ -109,7 +109,7 @@ def run_recipe(s: RecipeSettings, progress: bool = True) -> dict[str, Any]:
                                       f"train.warmup_steps={s.probe_steps}", "train.log_every=1",
                                       f"train.checkpoint_every={10 * s.probe_steps}"])
     run_training(pcfg, probe, device=s.device)
-    steps_per_s = _samples_per_s(probe / "log.csv", skip=max(2, s.probe_steps // 3))
+    steps_per_s = _steps_per_s(probe / "log.csv", skip=max(2, s.probe_steps // 3))
     shutil.rmtree(probe, ignore_errors=True)
     left_s = 60.0 * s.minutes - (time.perf_counter() - budget_t0)
     # keep 5 % for start-up and the last checkpoint
