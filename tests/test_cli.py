@@ -45,6 +45,28 @@ def test_predict_from_files(tmp_path, capsys):
     assert (tmp_path / "out" / "overlay.png").is_file()
 
 
+def test_predict_binary_mask_is_one_instance_and_an_empty_one_is_an_error(tmp_path, capsys):
+    from priorpose.synth import render_scene, sample_scene
+
+    r = render_scene(sample_scene(5, split="test", n_objects=1, n_distractors=0))
+    obj = next(o for o in r.objects if not o.is_distractor)
+    Image.fromarray(r.frame.color).save(tmp_path / "c.png")
+    Image.fromarray(np.round(r.frame.depth * 1000).astype(np.uint16)).save(tmp_path / "d.png")
+    r.frame.intrinsics.save(tmp_path / "K.json")
+    Image.fromarray(np.where(r.instance_mask == obj.instance_id, 255, 0).astype(np.uint8)).save(
+        tmp_path / "bin.png")
+    Image.fromarray(np.zeros(r.instance_mask.shape, np.uint8)).save(tmp_path / "empty.png")
+    args = ["predict", "--color", str(tmp_path / "c.png"), "--depth", str(tmp_path / "d.png"),
+            "--intrinsics", str(tmp_path / "K.json"), "--config", "priorpose",
+            "--out", str(tmp_path / "out")]
+    assert main([*args, "--masks", str(tmp_path / "bin.png"), "--categories", obj.category]) == 0
+    poses = json.loads((tmp_path / "out" / "poses.json").read_text())
+    assert len(poses) == 1 and poses[0]["status"] == "ok"
+    assert np.linalg.norm(np.array(poses[0]["translation_m"]) - obj.translation) < 0.05
+    assert main([*args, "--masks", str(tmp_path / "empty.png")]) == 1
+    assert "holds no instance" in capsys.readouterr().err
+
+
 def test_predict_reports_bad_input(tmp_path, capsys):
     rc = main(["predict", "--color", str(tmp_path / "nope.png"), "--depth", "x.png",
                "--intrinsics", "camera25"])
@@ -63,8 +85,8 @@ def test_demo_end_to_end(tmp_path, capsys):
 
 
 def test_eval_mask_perturbation():
-    from priorpose.cli.eval_cmd import _mask_perturbation
     from priorpose.errors import ConfigError
+    from priorpose.eval.runner import mask_perturbation as _mask_perturbation
 
     m = np.zeros((20, 20), bool)
     m[5:15, 5:15] = True

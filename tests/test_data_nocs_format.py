@@ -181,3 +181,88 @@ def test_from_files_reads_camera_encoded_depth_with_missing_values(tmp_path):
     assert not fr.valid_depth[:3, :4].any() and fr.valid_depth[3:, 4:].all()
     np.testing.assert_array_equal(nf.decode_depth(np.asarray(Image.open(tmp_path / "0000_depth.png"))),
                                   np.where(mm == 32001, 0, mm))
+
+
+def _spd_label(objs, with_size: bool) -> dict:
+    """A label as SPD's preprocessing writes it: train labels without ``size``."""
+    label = {
+        "class_ids": [6, 2][:len(objs)], "bboxes": np.zeros((len(objs), 4), np.int32),
+        "scales": np.array([o.scale for o in objs], np.float32),
+        "rotations": np.array([o.rotation for o in objs], np.float32),
+        "translations": np.array([o.translation for o in objs], np.float32),
+        "instance_ids": [1, 2][:len(objs)], "model_list": [o.model_id for o in objs],
+    }
+    if with_size:
+        label["size"] = np.array([o.size / o.scale for o in objs])
+        label["handle_visibility"] = np.ones(len(objs))
+    return label
+
+
+def test_spd_train_labels_without_size_take_it_from_the_models(tmp_path):
+    """Real/train labels have no ``size``: training indexes them without attaching models,
+    and must still see every object (it skipped them all as unlabelled)."""
+    from priorpose.data.samples import ObjectSampleDataset
+
+    rendered, d = _real_like(tmp_path)
+    train = tmp_path / "Real" / "train" / "scene_1"
+    train.parent.mkdir(parents=True)
+    d.rename(train)
+    objs = rendered.objects[:2]
+    (train / "0000_label.pkl").write_bytes(pickle.dumps(_spd_label(objs, False), protocol=2))
+    (tmp_path / "obj_models").mkdir()
+    safe_pickle.dump({o.model_id: o.model_points for o in objs}, tmp_path / "obj_models" /
+                     "real_train.pkl")
+    rendered.frame.intrinsics.save(tmp_path / "intrinsics.json")
+    ref = nf.list_frames(tmp_path)[0]
+    fr = nf.read_frame(ref, with_models=False, with_coord=False)
+    assert [o.has_pose for o in fr.labeled_objects] == [True, True]
+    assert all(o.model_points is None for o in fr.labeled_objects)
+    for o, gt in zip(fr.labeled_objects, objs):
+        np.testing.assert_allclose(o.size, gt.size, rtol=0.05)
+    ds = ObjectSampleDataset([tmp_path], n_points=64, crop_size=32, cache_dir=tmp_path / "c")
+    assert len(ds) == 2
+
+
+def test_eval_skips_masked_instances_without_a_label(tmp_path):
+    """SPD drops instances with too few depth pixels from the labels but not from the masks:
+    evaluation scores the labelled ones and does not crash on the others."""
+    from priorpose.eval.runner import run_dataset
+
+    rendered, d = _real_like(tmp_path)
+    objs = rendered.objects[:1]  # instance 2 (the bowl) is masked but unlabelled
+    (d / "0000_label.pkl").write_bytes(pickle.dumps(_spd_label(objs, True), protocol=2))
+    rendered.frame.intrinsics.save(tmp_path / "intrinsics.json")
+    records = run_dataset(tmp_path, "priorpose", None, "Real/test", progress=False).records
+    assert len(records) == 1 and list(records[0].gt_class_ids) == [6]
+    assert len(records[0].pred_class_ids) == 1
+
+
+def test_eval_on_saved_mask_rcnn_detections(tmp_path):
+    """``--detections``: the estimator runs on SPD-style Mask R-CNN results (numpy 1.x-style
+    protocol-2 pickle), scores are the detections'; a frame without results is an error."""
+    from priorpose.eval.runner import run_dataset
+
+    rendered, d = _real_like(tmp_path)
+    objs = rendered.objects[:2]
+    (d / "0000_label.pkl").write_bytes(pickle.dumps(_spd_label(objs, True), protocol=2))
+    rendered.frame.intrinsics.save(tmp_path / "intrinsics.json")
+    res = tmp_path / "results" / "mrcnn_results" / "real_test"
+    res.mkdir(parents=True)
+    masks = np.stack([rendered.instance_mask == 2, rendered.instance_mask == 1], -1)
+    det = {"pred_class_ids": np.array([2, 6], np.int32),
+           "pred_scores": np.array([0.8, 0.9], np.float32), "pred_masks": masks,
+           "pred_bboxes": np.zeros((2, 4), np.int32)}
+    (res / "results_test_scene_1_0000.pkl").write_bytes(pickle.dumps(det, protocol=2))
+    run = run_dataset(tmp_path, "priorpose", None, "Real/test", progress=False, detections=res)
+    rec = run.records[0]
+    assert list(rec.gt_class_ids) == [6, 2]
+    assert list(rec.pred_class_ids) == [2, 6]
+    np.testing.assert_allclose(rec.pred_scores, [0.8, 0.9], rtol=1e-6)
+    (res / "results_test_scene_1_0000.pkl").unlink()
+    with pytest.raises(DatasetError, match="no segmentation results"):
+        run_dataset(tmp_path, "priorpose", None, "Real/test", progress=False, detections=res)
+    from priorpose.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="cannot be combined"):
+        run_dataset(tmp_path, "priorpose", None, "Real/test", detections=res,
+                    mask_perturb="erode:1")

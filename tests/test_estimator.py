@@ -300,3 +300,26 @@ def test_a_failing_factory_is_a_plugin_error_naming_it(prior_dir):
 
     with pytest.raises(PluginError, match="backend 'broken' failed to build.*factory bug"):
         _bad_est(prior_dir, backend="broken")
+
+
+def test_pose_does_not_depend_on_other_detections():
+    """With the shipped network: reordering the detections or adding one that fails before
+    the backend leaves every pose bitwise unchanged; a different batch (an object alone)
+    changes it by float32 round-off of the batched kernels only."""
+    from priorpose.synth import render_scene, sample_scene
+
+    r = render_scene(sample_scene(11, split="test", n_objects=3, n_distractors=0))
+    objs = [o for o in r.objects if not o.is_distractor and o.n_pixels > 200]
+    assert len(objs) >= 2
+    dets = [Detection(r.instance_mask == o.instance_id, o.category) for o in objs]
+    empty = Detection(np.zeros_like(dets[0].mask), "mug")
+    est = PoseEstimator.from_config("priorpose")
+    first = est.predict(r.frame, dets)
+    shuffled = est.predict(r.frame, [empty, *dets[::-1]])
+    assert shuffled[0].status is PoseStatus.EMPTY_MASK
+    for a, b in zip(first, shuffled[1:][::-1]):
+        np.testing.assert_array_equal(a.sRT, b.sRT)
+        np.testing.assert_array_equal(a.size, b.size)
+    for a, d in zip(first, dets):
+        alone = est.predict(r.frame, [d])[0]
+        np.testing.assert_allclose(alone.sRT, a.sRT, atol=1e-5)

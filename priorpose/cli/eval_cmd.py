@@ -3,6 +3,7 @@
     priorpose eval --results FILE_OR_DIR [--iou official|exact] [--out REPORT_DIR]
     priorpose eval --data DIR --config CFG [--checkpoint C] [--out DIR] [--split test]
                    [--limit N] [--iou official|exact] [--bins NAME:EDGES ...]
+                   [--detections results/mrcnn_results/real_test]
 
 ``--bins visibility:0,0.4,0.7,1.01`` / ``--bins distance:0,0.6,0.8,10`` (repeatable, with
 --data) also score the objects split by visible fraction or camera distance (m), bins
@@ -16,11 +17,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from priorpose.errors import ConfigError
 
-__all__ = ["register", "run", "records_from_dataset"]
+__all__ = ["register", "run", "parse_overrides"]
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -44,6 +43,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--mask-perturb", default=None, metavar="erode:N|dilate:N",
                    help="with --data: erode or dilate every GT mask by N pixels (robustness to "
                         "imperfect segmentation)")
+    p.add_argument("--detections", type=Path, default=None, metavar="DIR",
+                   help="with --data: run on saved segmentation results instead of GT masks "
+                        "(SPD's results/mrcnn_results/{val,real_test} folder of results_*.pkl)")
     p.add_argument("--bins", action="append", default=None, metavar="NAME:EDGES",
                    help="with --data: also score per bin of a per-object attribute, NAME one of "
                         "visibility (visible fraction of the in-image silhouette), distance "
@@ -72,107 +74,6 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def _mask_perturbation(spec: str | None):
-    """``"erode:N"`` / ``"dilate:N"`` -> a function of a bool mask; None -> identity."""
-    if spec is None:
-        return lambda m: m
-    from scipy import ndimage
-
-    op, _, n = spec.partition(":")
-    if op not in ("erode", "dilate") or not n.isdigit() or int(n) < 1:
-        raise ConfigError(f"--mask-perturb {spec!r} is not valid. Valid: 'erode:N' or "
-                          "'dilate:N' with N >= 1 pixels")
-    fn = ndimage.binary_erosion if op == "erode" else ndimage.binary_dilation
-    return lambda m: fn(m, iterations=int(n))
-
-
-def records_from_dataset(
-    data: Path, config: str | Path, checkpoint: Path | None, split: str, limit: int | None,
-    timings: dict | None = None, progress: bool = True, mask_perturb: str | None = None,
-    attributes: dict | None = None, attribute_names: Sequence[str] = ("visibility", "distance"),
-    overrides: dict[str, Any] | None = None,
-) -> list:
-    """Run the estimator on GT detections (from the instance masks) of every frame.
-
-    ``timings``, when given, receives ``ms_per_object`` (wall time of ``predict`` per object)
-    and ``objects``. ``mask_perturb`` (``"erode:N"`` / ``"dilate:N"``) erodes or dilates every
-    GT mask by N pixels before it reaches the estimator. ``overrides`` replace top-level keys
-    of the estimator config (``{"outlier_factor": 2.5}``).
-
-    ``attributes``, when given, receives per record (same order as the returned list): for each
-    name in ``attribute_names`` (:data:`priorpose.eval.difficulty.ATTRIBUTES`), a ``(K,)`` array
-    of that attribute of the record's GT objects (computed on the unperturbed GT masks); and
-    ``"pred_gt_index"``, a ``(P,)`` int array, the GT object each prediction was made from.
-    Predictions are one per GT mask, in order, except failures without a NOCS category, which
-    :meth:`EvalRecord.from_poses` drops (cannot happen with GT categories); the index says which.
-    """
-    import time
-
-    from tqdm import tqdm
-
-    from priorpose.core import NOCS_CATEGORIES, Detection
-    from priorpose.data.nocs_format import list_frames, read_frame
-    from priorpose.estimator import PoseEstimator
-    from priorpose.eval.records import EvalRecord
-
-    perturb = _mask_perturbation(mask_perturb)
-    if attributes is not None:
-        from priorpose.eval.difficulty import ATTRIBUTES, object_attributes
-
-        bad = [n for n in attribute_names if n not in ATTRIBUTES]
-        if bad:
-            raise ConfigError(f"attributes {bad} are not valid. Valid: {list(ATTRIBUTES)}")
-        for name in (*attribute_names, "pred_gt_index"):
-            attributes.setdefault(name, [])
-    estimator = PoseEstimator.from_config(config, checkpoint=checkpoint, **(overrides or {}))
-    refs = list_frames(data, split)
-    if not refs:
-        subsets = sorted({r.subset for r in list_frames(data)})
-        hint = (f"its frames are in subsets {subsets[:8]}: pass one as --split"
-                if subsets else "it holds no frames (*_color.png with a _meta.txt)")
-        raise ConfigError(f"--data {data} has no frames in split {split!r}; {hint}")
-    if limit is not None:
-        refs = refs[:limit]
-    records = []
-    predict_s, n_objects = 0.0, 0
-    for i, ref in enumerate(tqdm(refs, desc="eval", unit="frame", disable=not progress)):
-        nf = read_frame(ref)
-        objs = [o for o in nf.objects
-                if not getattr(o, "is_distractor", False) and o.category in NOCS_CATEGORIES]
-        objs = [o for o in objs if np.any(nf.instance_mask == o.instance_id)]
-        dets = [Detection(perturb(nf.instance_mask == o.instance_id), o.category, 1.0)
-                for o in objs]
-        t0 = time.perf_counter()
-        preds = estimator.predict(nf.frame, dets) if dets else []
-        predict_s += time.perf_counter() - t0
-        n_objects += len(dets)
-        gt_ids = np.array([NOCS_CATEGORIES.index(o.category) + 1 for o in objs], dtype=np.int32)
-        gt_sRT = np.tile(np.eye(4), (len(objs), 1, 1))
-        for k, o in enumerate(objs):
-            gt_sRT[k, :3, :3] = o.scale * np.asarray(o.rotation)
-            gt_sRT[k, :3, 3] = o.translation
-        gt_ext = np.array([np.asarray(o.size) / o.scale for o in objs]).reshape(-1, 3)
-        hv = np.array([int(bool(o.handle_visible)) for o in objs], dtype=np.int32)
-        pred_rec = EvalRecord.from_poses(str(getattr(ref, "name", i)), [], preds)
-        if attributes is not None:
-            for name, values in object_attributes(nf, objs, attribute_names).items():
-                attributes[name].append(values)
-            # the predictions from_poses keeps, in order (its filter): one per GT mask
-            kept = [k for k, p in enumerate(preds) if p.ok or p.category in NOCS_CATEGORIES]
-            if len(preds) != len(objs) or len(kept) != len(pred_rec.pred_class_ids):
-                raise RuntimeError(f"{pred_rec.image_id}: {len(preds)} predictions for "
-                                   f"{len(objs)} GT masks; expected one per mask, in order")
-            attributes["pred_gt_index"].append(np.array(kept, dtype=np.int64))
-        records.append(EvalRecord(
-            pred_rec.image_id, gt_ids, gt_sRT, gt_ext, hv, pred_rec.pred_class_ids,
-            pred_rec.pred_sRT, pred_rec.pred_scales, pred_rec.pred_scores,
-        ))
-    if timings is not None:
-        timings["ms_per_object"] = 1000 * predict_s / max(n_objects, 1)
-        timings["objects"] = n_objects
-    return records
-
-
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``priorpose eval``; prints the table, writes the report if ``--out``."""
     from priorpose.eval import evaluate, format_table, read_results, write_report, write_results
@@ -191,12 +92,15 @@ def run(args: argparse.Namespace) -> int:
     else:
         if args.config is None:
             raise ConfigError("--data needs --config CFG (and usually --checkpoint C)")
+        from priorpose.eval.runner import run_dataset
+
         names = tuple(dict.fromkeys(b.name for b in binnings))
-        attributes = {} if binnings else None
-        records = records_from_dataset(args.data, args.config, args.checkpoint, args.split,
-                                       args.limit, timings, mask_perturb=args.mask_perturb,
-                                       attributes=attributes, attribute_names=names,
-                                       overrides=parse_overrides(args.overrides))
+        run_ = run_dataset(args.data, args.config, args.checkpoint, args.split, args.limit,
+                           mask_perturb=args.mask_perturb, attribute_names=names,
+                           overrides=parse_overrides(args.overrides),
+                           detections=args.detections)
+        records, attributes = run_.records, run_.attributes
+        timings = {"ms_per_object": run_.ms_per_object, "objects": run_.objects}
         if args.out is not None:
             write_results(records, Path(args.out) / "results")
     if args.limit is not None and args.results is not None:

@@ -15,13 +15,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="JSON with fx, fy, cx, cy, width, height; or 'camera25' / 'real275'")
     p.add_argument("--masks", default=None,
                    help="label PNG: each value other than 0 and 255 is one instance (ascending "
-                        "ids); omit to run the configured segmenter")
+                        "ids); a binary 0/255 mask is one instance; omit to run the configured "
+                        "segmenter")
     p.add_argument("--categories", default=None,
                    help="comma-separated category per instance, in ascending id order")
     p.add_argument("--config", default=None, help="config file or preset (default: 'default')")
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--device", default=None)
-    p.add_argument("--depth-scale", type=float, default=1000.0)
+    p.add_argument("--depth-scale", type=float, default=None,
+                   help="depth file units per metre (default: 1000 for integer PNGs in mm, 1 "
+                        "for float TIFFs in m)")
     p.add_argument("--out", default="outputs/predict", help="output folder")
     p.set_defaults(func=run)
 
@@ -31,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from priorpose import CameraIntrinsics, Detection, PoseEstimator, RGBDFrame
+    from priorpose.core.images import read_image
     from priorpose.errors import InvalidInputError
     from priorpose.viz import draw_poses
 
@@ -40,12 +44,19 @@ def run(args: argparse.Namespace) -> int:
     frame = RGBDFrame.from_files(args.color, args.depth, K, depth_scale=args.depth_scale)
     detections = None
     if args.masks:
-        if not Path(args.masks).is_file():
-            raise InvalidInputError(f"mask file not found: {args.masks}")
-        labels = np.asarray(Image.open(args.masks))
+        labels = read_image(args.masks, "label PNG (one value per instance, 0/255 background)")
         if labels.ndim == 3:
             labels = labels[..., 0]
-        ids = [int(i) for i in np.unique(labels) if i not in (0, 255)]
+        values = {int(v) for v in np.unique(labels)}
+        if values <= {0, 255} and 255 in values and 0 in values:
+            ids = [255]  # a binary 0/255 mask: one instance (the white pixels)
+        else:
+            ids = sorted(values - {0, 255})
+        if not ids:
+            raise InvalidInputError(
+                f"{args.masks} holds no instance: its only values are {sorted(values)} (0 and "
+                "255 are background). Write one value per instance (1, 2, ...), or a binary "
+                "0/255 mask for one object")
         cats = args.categories.split(",") if args.categories else [None] * len(ids)
         if len(cats) != len(ids):
             raise InvalidInputError(

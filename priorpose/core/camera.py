@@ -17,6 +17,10 @@ from priorpose.errors import InvalidInputError
 
 __all__ = ["CameraIntrinsics"]
 
+# Plausible focal lengths, in units of the image's longer side (px / px).
+_MIN_FOCAL = 0.05
+_MAX_FOCAL = 50.0
+
 
 @dataclass(frozen=True)
 class CameraIntrinsics:
@@ -30,14 +34,37 @@ class CameraIntrinsics:
     height: int
 
     def __post_init__(self) -> None:
-        if not (self.fx > 0 and self.fy > 0):
-            raise InvalidInputError(f"focal lengths must be positive, got fx={self.fx} fy={self.fy}")
-        if not (int(self.width) > 0 and int(self.height) > 0):
-            raise InvalidInputError(f"image size must be positive, got {self.width}x{self.height}")
-        object.__setattr__(self, "width", int(self.width))
-        object.__setattr__(self, "height", int(self.height))
+        for k in ("fx", "fy", "cx", "cy", "width", "height"):
+            v = getattr(self, k)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.number)):
+                raise InvalidInputError(f"intrinsics {k} must be a number, got {v!r} "
+                                        f"({type(v).__name__})")
+        for k in ("width", "height"):
+            v = getattr(self, k)
+            if not float(v).is_integer() or int(v) <= 0:
+                raise InvalidInputError(f"image {k} must be a positive whole number of pixels, "
+                                        f"got {v!r}")
+            object.__setattr__(self, k, int(v))
         for k in ("fx", "fy", "cx", "cy"):
-            object.__setattr__(self, k, float(getattr(self, k)))
+            v = float(getattr(self, k))
+            if not np.isfinite(v):
+                raise InvalidInputError(f"intrinsics {k} must be finite, got {v}")
+            object.__setattr__(self, k, v)
+        side = max(self.width, self.height)
+        for k in ("fx", "fy"):
+            f = getattr(self, k)
+            # pinhole focal lengths of real cameras are ~0.3-3 image widths (fisheye ~0.25)
+            if not (_MIN_FOCAL * side <= f <= _MAX_FOCAL * side):
+                raise InvalidInputError(
+                    f"focal length {k}={f:g} px is implausible for a {self.width}x{self.height} "
+                    f"image (expected {_MIN_FOCAL * side:g} to {_MAX_FOCAL * side:g} px): are "
+                    "the intrinsics for this image size, in pixels (not mm or normalised)?")
+        for k, n in (("cx", self.width), ("cy", self.height)):
+            c = getattr(self, k)
+            if not (-n <= c <= 2 * n):
+                raise InvalidInputError(
+                    f"principal point {k}={c:g} px is far outside the {self.width}x"
+                    f"{self.height} image: are the intrinsics for this image size?")
 
     @classmethod
     def from_matrix(cls, K: np.ndarray, width: int, height: int) -> CameraIntrinsics:
@@ -65,12 +92,19 @@ class CameraIntrinsics:
             d = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as e:
             raise InvalidInputError(f"cannot read intrinsics from {path}: {e}") from e
-        if "K" in d:
-            return cls.from_matrix(np.asarray(d["K"]), d["width"], d["height"])
-        missing = {"fx", "fy", "cx", "cy", "width", "height"} - set(d)
-        if missing:
-            raise InvalidInputError(f"intrinsics file {path} lacks keys {sorted(missing)}")
-        return cls(d["fx"], d["fy"], d["cx"], d["cy"], d["width"], d["height"])
+        if not isinstance(d, dict):
+            raise InvalidInputError(f"intrinsics file {path} must hold a JSON object, got "
+                                    f"{type(d).__name__}")
+        try:
+            if "K" in d and "width" in d and "height" in d:
+                return cls.from_matrix(np.asarray(d["K"], dtype=np.float64), d["width"],
+                                       d["height"])
+            missing = {"fx", "fy", "cx", "cy", "width", "height"} - set(d)
+            if missing:
+                raise InvalidInputError(f"lacks keys {sorted(missing)} (or K, width, height)")
+            return cls(d["fx"], d["fy"], d["cx"], d["cy"], d["width"], d["height"])
+        except (InvalidInputError, ValueError, TypeError) as e:
+            raise InvalidInputError(f"intrinsics file {path}: {e}") from None
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(asdict(self), indent=2))

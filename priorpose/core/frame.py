@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +15,8 @@ __all__ = ["RGBDFrame", "decode_encoded_depth", "ENCODED_DEPTH_MISSING"]
 
 # Depth beyond this (in metres) almost certainly means millimetres were passed as metres.
 _MAX_PLAUSIBLE_DEPTH_M = 20.0
+# Median depth below this (metres) is closer than depth cameras measure (~0.1 m at best).
+_MIN_PLAUSIBLE_DEPTH_M = 0.03
 
 
 #: The value a NOCS 3-channel depth image uses for "no depth" (CAMERA25's renderer).
@@ -73,10 +74,18 @@ class RGBDFrame:
         if np.any(depth < 0):
             raise InvalidInputError("depth has negative values; missing depth must be 0 or NaN")
         valid = depth[np.isfinite(depth) & (depth > 0)]
-        if valid.size and float(np.median(valid)) > _MAX_PLAUSIBLE_DEPTH_M:
+        median = float(np.median(valid)) if valid.size else 1.0
+        if median > _MAX_PLAUSIBLE_DEPTH_M:
             raise InvalidInputError(
-                f"median depth is {float(np.median(valid)):.1f} m: this looks like millimetres "
-                "passed as metres; divide by 1000 or pass depth_scale=1000"
+                f"median depth is {median:.1f} m: this looks like millimetres passed as "
+                f"metres; divide by 1000 or pass depth_scale=1000 (median {median / 1e3:.3g} m "
+                f"then), or depth_scale=10000 for 0.1 mm units ({median / 1e4:.3g} m)"
+            )
+        if median < _MIN_PLAUSIBLE_DEPTH_M:
+            raise InvalidInputError(
+                f"median depth is {median:.2g} m: closer than any depth camera measures; "
+                "the depth looks scaled down once too often (e.g. metres divided by "
+                f"depth_scale=1000: multiply by 1000 for a median of {median * 1e3:.3g} m)"
             )
         object.__setattr__(self, "color", color)
         object.__setattr__(self, "depth", depth)
@@ -114,22 +123,42 @@ class RGBDFrame:
         color_path: str | Path,
         depth_path: str | Path,
         intrinsics: CameraIntrinsics,
-        depth_scale: float = 1000.0,
+        depth_scale: float | None = None,
     ) -> RGBDFrame:
-        """Read a colour image and a depth PNG (uint16; ``depth_scale`` units per metre).
+        """Read a colour image and a depth image.
 
-        A 3-channel encoded depth image (NOCS style) is decoded by
+        ``depth_scale`` is the depth file's units per metre; None takes 1000 for integer images
+        (uint16 millimetres, the RealSense/NOCS convention) and 1 for float images (metres,
+        e.g. a 32-bit TIFF). A 3-channel encoded depth image (NOCS style) is decoded by
         :func:`decode_encoded_depth` (32001 is missing depth).
-        """
-        from PIL import Image
 
-        for p in (color_path, depth_path):
-            if not Path(p).is_file():
-                raise InvalidInputError(f"image file not found: {p}")
-        color = np.asarray(Image.open(color_path).convert("RGB"))
-        depth = np.asarray(Image.open(depth_path))
+        Raises:
+            InvalidInputError: a file is missing or unreadable (named), the colour file is a
+                single-channel 16-bit image (colour and depth swapped?), or the depth file is
+                8-bit (it cannot hold millimetres).
+        """
+        from priorpose.core.images import read_image
+
+        color = read_image(color_path, "colour image (RGB PNG/JPEG)")
+        depth = read_image(depth_path, "depth image (uint16 PNG in mm, or float TIFF in m)")
+        if color.ndim == 2 and color.dtype != np.uint8:
+            raise InvalidInputError(
+                f"colour image {color_path} is a single-channel {color.dtype} image, which is "
+                f"what a depth image looks like: are colour and depth swapped?")
+        if color.ndim == 2:
+            color = np.repeat(color[..., None], 3, axis=2)  # greyscale
+        elif color.shape[-1] == 4:
+            color = color[..., :3]  # drop alpha
         if depth.ndim == 3:
-            depth = decode_encoded_depth(depth)
-        if depth.dtype == np.uint8:
-            warnings.warn(f"depth image {depth_path} is 8-bit; expected uint16", stacklevel=2)
+            if depth.dtype != np.uint8 or depth.shape[-1] < 3:
+                raise InvalidInputError(f"depth image {depth_path} has {depth.shape[-1]} "
+                                        f"channels of {depth.dtype}; expected one uint16 channel")
+            depth = decode_encoded_depth(depth[..., :3])
+        elif depth.dtype == np.uint8:
+            raise InvalidInputError(
+                f"depth image {depth_path} is 8-bit: it cannot hold depth in millimetres "
+                "(at most 255 mm). Save depth as a 16-bit PNG (mm) or a float TIFF (m); an "
+                "8-bit file is usually a visualisation of depth, not depth")
+        if depth_scale is None:
+            depth_scale = 1.0 if np.issubdtype(depth.dtype, np.floating) else 1000.0
         return cls.from_arrays(color, depth, intrinsics, depth_scale=depth_scale)

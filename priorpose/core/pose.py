@@ -28,6 +28,7 @@ class PoseStatus(enum.StrEnum):
     EMPTY_MASK = "empty_mask"
     UNKNOWN_CATEGORY = "unknown_category"
     BACKEND_FAILED = "backend_failed"
+    IMPLAUSIBLE_SIZE = "implausible_size"
 
 
 _BOX_SIGNS = np.array(

@@ -22,6 +22,8 @@ __all__ = [
     "Symmetry",
     "CategoryPrior",
     "default_symmetry",
+    "default_size_range",
+    "PLAUSIBLE_SIZE_M",
     "load_default_priors",
     "DEFAULT_PRIOR_DIR",
 ]
@@ -83,6 +85,21 @@ def default_symmetry(category: str) -> Symmetry:
     return Symmetry("continuous_y") if category in ("bottle", "bowl", "can") else Symmetry()
 
 
+#: Plausible ``||s||`` (box diagonal, metres) of the NOCS categories: generous bounds (about
+#: 4x below and 3x above the REAL275/SynthNOCS objects) that catch a wrong depth unit or scale
+#: (a 1 m can) without refusing real objects. Priors of other categories have no range unless
+#: one is set.
+PLAUSIBLE_SIZE_M: dict[str, tuple[float, float]] = {
+    "bottle": (0.05, 1.0), "bowl": (0.05, 1.0), "camera": (0.04, 0.8),
+    "can": (0.04, 0.6), "laptop": (0.1, 1.5), "mug": (0.04, 0.6),
+}
+
+
+def default_size_range(category: str) -> tuple[float, float] | None:
+    """The plausible ``||s||`` range (m) of a NOCS category (:data:`PLAUSIBLE_SIZE_M`), else None."""
+    return PLAUSIBLE_SIZE_M.get(category)
+
+
 @dataclass(frozen=True, eq=False)
 class CategoryPrior:
     """A category's canonical shape prior.
@@ -92,12 +109,16 @@ class CategoryPrior:
         points: ``(N, 3)`` float32 canonical points, NOCS units.
         symmetry: the category's symmetry.
         provenance: how the prior was made (free text: source, method, counts).
+        size_range_m: ``(lo, hi)`` plausible ``||s||`` of the category's objects (m): the
+            estimator marks poses outside it ``implausible_size``. ``"default"`` takes
+            :func:`default_size_range` (None for categories outside NOCS); None: no check.
     """
 
     category: str
     points: np.ndarray
     symmetry: Symmetry = field(default_factory=Symmetry)
     provenance: str = ""
+    size_range_m: tuple[float, float] | str | None = "default"
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float32)
@@ -108,6 +129,19 @@ class CategoryPrior:
             raise InvalidInputError(f"prior of {self.category!r} has non-finite points")
         object.__setattr__(self, "points", pts)
         object.__setattr__(self, "_resampled", {})
+        rng = self.size_range_m
+        if isinstance(rng, str):
+            if rng != "default":
+                raise InvalidInputError(f"size_range_m of {self.category!r} must be (lo, hi) "
+                                        f"in metres, 'default' or None, got {rng!r}")
+            rng = default_size_range(self.category)
+        if rng is not None:
+            lo, hi = (float(v) for v in rng)
+            if not (0 <= lo < hi):
+                raise InvalidInputError(f"size_range_m of {self.category!r} must be 0 <= lo < "
+                                        f"hi (m), got {rng!r}")
+            rng = (lo, hi)
+        object.__setattr__(self, "size_range_m", rng)
 
     def resampled(self, n: int, seed: int = 0) -> np.ndarray:
         """``(n, 3)`` points: a deterministic farthest-point subset or an upsample with repeats.
@@ -148,6 +182,8 @@ class CategoryPrior:
                     symmetry_kind=np.array(self.symmetry.kind),
                     symmetry_rotations=rot,
                     provenance=np.array(self.provenance),
+                    size_range_m=np.array(self.size_range_m if self.size_range_m is not None
+                                          else [np.nan, np.nan], dtype=np.float64),
                     format_version=np.array(1),
                 )
             os.replace(tmp, path)
@@ -175,7 +211,12 @@ class CategoryPrior:
                     raise InvalidInputError(f"{path} holds the prior of {cat!r}, not {category!r}")
                 kind = str(z["symmetry_kind"])
                 rot = z["symmetry_rotations"] if kind == "discrete" else None
-                return cls(cat, z["points"], Symmetry(kind, rot), str(z["provenance"]))  # type: ignore[arg-type]
+                rng: tuple[float, float] | str | None = "default"
+                if "size_range_m" in z:  # NaNs: saved without a range
+                    r = z["size_range_m"]
+                    rng = None if not np.all(np.isfinite(r)) else (float(r[0]), float(r[1]))
+                return cls(cat, z["points"], Symmetry(kind, rot), str(z["provenance"]),  # type: ignore[arg-type]
+                           rng)
         if path.suffix == ".npy":
             arr = np.load(path, allow_pickle=False)
             if category is None:

@@ -50,6 +50,7 @@ from PIL import Image
 from priorpose.core.camera import CameraIntrinsics
 from priorpose.core.detection import Detection
 from priorpose.core.frame import RGBDFrame, decode_encoded_depth
+from priorpose.core.images import read_image
 from priorpose.core.prior import NOCS_CATEGORIES
 from priorpose.data import safe_pickle
 from priorpose.errors import DatasetError, PriorPoseError
@@ -250,15 +251,7 @@ def encode_nocs_map(nocs: np.ndarray) -> np.ndarray:
 
 
 def _open_image(path: Path, what: str) -> np.ndarray:
-    if not path.is_file():
-        raise DatasetError(f"missing file {path}: expected the {what}")
-    try:
-        with Image.open(path) as im:
-            if im.mode == "P":
-                im = im.convert("RGB")
-            return np.asarray(im)
-    except (OSError, ValueError) as e:
-        raise DatasetError(f"cannot read {path} ({what}): {e}") from e
+    return read_image(path, what, error=DatasetError)
 
 
 def _read_mask(path: Path) -> np.ndarray:
@@ -338,11 +331,20 @@ def _composed_depth(prefix: Path) -> Path | None:
     return None
 
 
-def _results_file(prefix: Path, results_dir: Path | None) -> Path | None:
+def _results_index(results_dir: Path | None) -> dict[str, Path]:
+    """``"{folder}_{XXXX}"`` -> the SPD-style ``results_*_{folder}_{XXXX}.pkl`` in
+    ``results_dir`` (the first in sorted order), read once per listing (one directory scan
+    instead of a glob per frame)."""
     if results_dir is None:
-        return None
-    matches = sorted(results_dir.glob(f"results_*_{prefix.parent.name}_{prefix.name}.pkl"))
-    return matches[0] if matches else None
+        return {}
+    if not results_dir.is_dir():
+        raise DatasetError(f"results folder {results_dir} is not a folder")
+    index: dict[str, Path] = {}
+    for f in sorted(results_dir.glob("results_*.pkl")):
+        parts = f.stem.split("_")  # results, <split words...>, scene, folder-id, XXXX
+        for k in range(2, len(parts) - 1):  # every "{folder}_{XXXX}" tail the name can end in
+            index.setdefault("_".join(parts[k:]), f)
+    return index
 
 
 def list_frames(
@@ -371,7 +373,7 @@ def list_frames(
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"dataset root {root} is not a folder")
-    rdir = Path(results_dir) if results_dir is not None else None
+    results = _results_index(Path(results_dir) if results_dir is not None else None)
     refs: list[FrameRef] = []
     cam_cache: dict[Path, CameraIntrinsics | None] = {}
     for color in sorted(root.rglob("*_color.png")):
@@ -398,7 +400,8 @@ def list_frames(
         depth = (_composed_depth(prefix) if prefer_composed_depth else None) or prefix.parent / (
             f"{prefix.name}_depth.png"
         )
-        refs.append(FrameRef(prefix, sub, cam, depth, _results_file(prefix, rdir)))
+        refs.append(FrameRef(prefix, sub, cam, depth,
+                             results.get(f"{prefix.parent.name}_{prefix.name}")))
     return refs
 
 
@@ -512,8 +515,8 @@ def read_frame(
     Args:
         ref: from :func:`list_frames`.
         with_models: attach each object's canonical model points when an ``obj_models``
-            folder with its model is found (and derive the NOCS size from them when the label
-            has no ``size``).
+            folder with its model is found. Whatever its value, a label without ``size`` /
+            ``sizes`` (SPD's train labels) gets the NOCS size from the model's extents.
         fit_missing_poses: for frames without ``_label.pkl``, estimate each object's pose by a
             similarity fit (Umeyama) of its coord-map NOCS to its depth points.
         with_coord: decode ``coord.png`` into ``nocs_map`` (about a third of the read time;
@@ -556,7 +559,10 @@ def read_frame(
         rots = _arr(label, "rotations", n, (3, 3), label_path)
         trans = _arr(label, "translations", n, (3,), label_path)
         scales = _arr(label, "scales", n, (), label_path)
-        sizes = _arr(label, "size", n, (3,), label_path) if "size" in label else None
+        # NOCS-unit extents: SPD's test labels call them "size", DPDN-style labels "sizes";
+        # SPD's train labels have neither (the extents then come from the object models)
+        size_key = next((k for k in ("size", "sizes") if k in label), None)
+        sizes = _arr(label, size_key, n, (3,), label_path) if size_key else None
         handles = np.asarray(label.get("handle_visibility", np.ones(n)), dtype=bool).reshape(-1)
         bboxes = np.asarray(label["bboxes"]) if "bboxes" in label else None
         class_ids = [int(c) for c in np.asarray(label["class_ids"]).reshape(-1)]
@@ -585,10 +591,10 @@ def read_frame(
             R, t, s = rots[k], trans[k], float(scales[k])
             if sizes is not None:
                 size_nocs = sizes[k]
-            elif pts is not None:
-                size_nocs = 2.0 * np.abs(pts).max(0)
-            else:
-                size_nocs = None
+            else:  # the model's extents, read for the size even when models are not attached
+                model = pts if pts is not None else _model_points(ref.prefix, ref.subset,
+                                                                   model_id)
+                size_nocs = None if model is None else 2.0 * np.abs(model).max(0)
             size = None if size_nocs is None else s * np.asarray(size_nocs, dtype=np.float64)
             handle = bool(handles[k]) if k < len(handles) else True
             bbox = None if bboxes is None else np.asarray(bboxes[k], dtype=np.int64)

@@ -79,6 +79,9 @@ class EstimatorConfig:
             distance from the points' median (masks that bleed onto the background; see
             :func:`~priorpose.observation.extract_observation`). None keeps every pixel.
         seed: seed of the point sampling (predictions are deterministic for a seed).
+        size_ranges: per category, ``[lo, hi]`` plausible ``||s||`` (m) replacing the prior's
+            ``size_range_m``, or null to switch the check off for that category; poses
+            outside the range get status ``implausible_size`` (a wrong depth unit or scale).
     """
 
     backend: ComponentConfig = field(default_factory=lambda: ComponentConfig("geometric"))
@@ -94,6 +97,7 @@ class EstimatorConfig:
     min_points: int = 32
     outlier_factor: float | None = None
     seed: int = 0
+    size_ranges: dict[str, tuple[float, float] | None] | None = None
     source: str = ""  # where the config came from (not a user key)
 
     @classmethod
@@ -139,6 +143,20 @@ class EstimatorConfig:
                 kw[key] = str(p if p.is_absolute() else (base_dir / p))
             elif v is not None:
                 kw[key] = str(v)
+        sr = kw.get("size_ranges")
+        if sr is not None:
+            if not isinstance(sr, Mapping):
+                raise ConfigError(f"size_ranges must map category -> [lo, hi] or null, got {sr!r}")
+            ranges: dict[str, tuple[float, float] | None] = {}
+            for cat, r in sr.items():
+                ok = r is None or (isinstance(r, (list, tuple)) and len(r) == 2 and all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)
+                    and 0 <= r[0] < r[1])
+                if not ok:
+                    raise ConfigError(f"size_ranges[{cat!r}] must be [lo, hi] metres with "
+                                      f"0 <= lo < hi, or null; got {r!r}")
+                ranges[str(cat)] = None if r is None else (float(r[0]), float(r[1]))
+            kw["size_ranges"] = ranges
         if not isinstance(kw.get("device", "cpu"), str):
             raise ConfigError(f"device must be a string like 'cpu' or 'cuda', got {kw['device']!r}")
         return cls(**kw, source=source)
@@ -152,6 +170,8 @@ class EstimatorConfig:
                 v = v.to_dict("method" if k == "refine" else "name")
             elif isinstance(v, tuple):
                 v = list(v)
+            elif isinstance(v, dict):
+                v = {c: None if r is None else list(r) for c, r in v.items()}
             out[k] = v
         return out
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import zlib
 from collections.abc import Mapping, Sequence
@@ -84,6 +85,10 @@ class PoseEstimator:
         config = load_config(cfg, **overrides)
         comps = components or get_components()
         priors = _load_priors(config.priors, config.categories)
+        for cat, rng in (config.size_ranges or {}).items():
+            if cat not in priors:
+                raise UnknownCategoryError("size_ranges category", cat, priors)
+            priors[cat] = dataclasses.replace(priors[cat], size_range_m=rng)
         ctx = BuildContext(
             priors=priors,
             checkpoint=Path(config.checkpoint) if config.checkpoint else None,
@@ -264,7 +269,7 @@ class PoseEstimator:
             ok = [j for j, p in enumerate(poses) if p.ok]
             if ok:
                 self._refine(batch, poses, ok)
-        return poses
+        return [_plausible(p, batch.priors[j]) for j, p in enumerate(poses)]
 
     def _refine(self, batch: ObservationBatch, poses: list[ObjectPose], ok: list[int]) -> None:
         """Refine ``poses[j]`` for ``j`` in ``ok`` in place of the list.
@@ -310,3 +315,20 @@ def _checked(pose: Any, category: str, score: float, source: str) -> ObjectPose:
         return ObjectPose.failure(category, PoseStatus.BACKEND_FAILED,
                                   f"{source} returned an invalid pose: {problem}", score)
     return pose
+
+
+def _plausible(pose: ObjectPose, prior: CategoryPrior) -> ObjectPose:
+    """``pose``, or the same values with status ``implausible_size`` when its ``||s||`` is
+    outside the category's plausible range (``prior.size_range_m``)."""
+    rng = prior.size_range_m
+    if not pose.ok or rng is None or rng[0] <= pose.scale <= rng[1]:
+        return pose
+    lo, hi = rng  # type: ignore[misc]
+    hint = ("is the depth in metres (depth_scale: 1000 for mm, 10000 for 0.1 mm)?"
+            if pose.scale > hi else "is the depth scale right (depth in metres)?")
+    return pose.replace(
+        status=PoseStatus.IMPLAUSIBLE_SIZE,
+        message=f"estimated size ||s|| = {pose.scale:.3g} m is outside the plausible range "
+                f"{lo:g}-{hi:g} m of a {pose.category}: {hint} (set `size_ranges` to change "
+                "the range)")
+

@@ -172,8 +172,8 @@ def run_variant(name: str, seed: int, settings: AblationSettings) -> dict[str, A
     """
     import torch
 
-    from priorpose.cli.eval_cmd import records_from_dataset
     from priorpose.eval import evaluate
+    from priorpose.eval.runner import run_dataset
     from priorpose.train.checkpoint import find_last_checkpoint
     from priorpose.train.config import load_run_config
     from priorpose.train.run import run_training
@@ -195,17 +195,17 @@ def run_variant(name: str, seed: int, settings: AblationSettings) -> dict[str, A
     run_training(config, run_dir, resume=find_last_checkpoint(run_dir) is not None)
     train_s = time.perf_counter() - t0
     est = {"backend": v.backend, "priors": str(priors) if priors else "default"}
-    timings: dict[str, Any] = {}
     t0 = time.perf_counter()
-    records = records_from_dataset(Path(settings.data), est, run_dir, settings.test_split,
-                                   settings.limit, timings, progress=False)
+    measured = run_dataset(Path(settings.data), est, run_dir, settings.test_split,
+                           settings.limit, progress=False)
+    records = measured.records
     result = {
         "variant": name, "label": v.label, "seed": seed, "steps": settings.steps,
         "batch_size": settings.batch_size, "train_config": v.train_config,
         "overrides": list(v.overrides), "extra": list(settings.extra), "limit": settings.limit,
         "gaussian_prior": v.gaussian_prior,
         "train_wall_s": round(train_s, 1), "eval_wall_s": round(time.perf_counter() - t0, 1),
-        "objects": timings.get("objects"),
+        "objects": measured.objects,
     }
     for iou in ("official", "exact"):
         r = evaluate(records, iou=iou)

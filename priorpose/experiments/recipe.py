@@ -78,8 +78,8 @@ def _steps_per_s(log: Path, skip: int) -> float:
 
 def run_recipe(s: RecipeSettings, progress: bool = True) -> dict[str, Any]:
     """Render, probe, train for the budget, export, evaluate on val; returns ``recipe.json``."""
-    from priorpose.cli.eval_cmd import records_from_dataset
     from priorpose.eval import evaluate, write_report, write_results
+    from priorpose.eval.runner import run_dataset
     from priorpose.train.checkpoint import export_inference
     from priorpose.train.config import load_run_config
     from priorpose.train.run import run_training
@@ -131,8 +131,8 @@ def run_recipe(s: RecipeSettings, progress: bool = True) -> dict[str, Any]:
     export_inference(res.last_checkpoint, model)
 
     t = time.perf_counter()
-    records = records_from_dataset(data, "priorpose", model, "val", None, progress=progress,
-                                   overrides={"device": s.device})
+    records = run_dataset(data, "priorpose", model, "val", None, progress=progress,
+                          overrides={"device": s.device}).records
     write_results(records, out / "report" / "results")
     result = evaluate(records)
     write_report(result, out / "report", evaluate(records, iou="exact"))

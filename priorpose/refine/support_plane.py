@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
-from priorpose.core import RGBDFrame
 from scipy.ndimage import binary_dilation
+
+from priorpose.core.frame import RGBDFrame
 
 __all__ = ["SupportPlane", "estimate_support_plane"]
 
@@ -63,10 +64,10 @@ def estimate_support_plane(
     h, w = ys.max() - ys.min() + 1, xs.max() - xs.min() + 1
     y0, y1 = max(0, int(ys.min() - margin * h)), min(H, int(ys.max() + 1 + margin * h))
     x0, x1 = max(0, int(xs.min() - margin * w)), min(W, int(xs.max() + 1 + margin * w))
-    window = np.zeros_like(mask, dtype=bool)
-    window[y0:y1, x0:x1] = True
-    ring = window & ~binary_dilation(mask, iterations=3) & frame.valid_depth
+    # the ring: the window minus the dilated mask, with valid depth (computed on the window only)
+    ring = ~binary_dilation(mask[y0:y1, x0:x1], iterations=3) & frame.valid_depth[y0:y1, x0:x1]
     vs, us = np.nonzero(ring)
+    vs, us = vs + y0, us + x0
     if vs.size < 50:
         return None
     rng = np.random.default_rng(seed)

@@ -1,0 +1,162 @@
+"""Running an estimator over a NOCS-format dataset, for evaluation (``priorpose eval --data``,
+the ablation study, the GPU recipe).
+
+The detections are the ground-truth instance masks and labels (the NOCS protocol's "GT masks"
+setting), or a segmenter's saved results (``detections=``: SPD-style Mask R-CNN
+``results_*.pkl``, as the published numbers use). The ground truth is every labelled instance
+(SPD's labels drop instances with too few depth pixels while their masks remain: those are
+neither estimated nor scored).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from priorpose.errors import ConfigError, DatasetError
+from priorpose.eval.records import EvalRecord
+
+__all__ = ["DatasetRun", "run_dataset", "mask_perturbation"]
+
+
+@dataclass(frozen=True, eq=False)
+class DatasetRun:
+    """What :func:`run_dataset` measured.
+
+    Attributes:
+        records: one :class:`EvalRecord` per frame, in dataset order.
+        ms_per_object: wall time of ``predict`` per object (ms).
+        objects: objects estimated.
+        attributes: when attribute names were asked for: per name, one ``(K,)`` array per
+            record of that attribute of its GT objects (:mod:`priorpose.eval.difficulty`), and
+            ``"pred_gt_index"``: per record, the ``(P,)`` GT object each prediction was made
+            from. None otherwise.
+    """
+
+    records: list[EvalRecord]
+    ms_per_object: float
+    objects: int
+    attributes: dict[str, list[np.ndarray]] | None = None
+
+
+def mask_perturbation(spec: str | None) -> Callable[[np.ndarray], np.ndarray]:
+    """``"erode:N"`` / ``"dilate:N"`` -> a function of a bool mask; None -> identity."""
+    if spec is None:
+        return lambda m: m
+    from scipy import ndimage
+
+    op, _, n = spec.partition(":")
+    if op not in ("erode", "dilate") or not n.isdigit() or int(n) < 1:
+        raise ConfigError(f"--mask-perturb {spec!r} is not valid. Valid: 'erode:N' or "
+                          "'dilate:N' with N >= 1 pixels")
+    fn = ndimage.binary_erosion if op == "erode" else ndimage.binary_dilation
+    return lambda m: fn(m, iterations=int(n))
+
+
+def _gt_sRT(obj: Any) -> np.ndarray:
+    """``(4, 4)`` the labelled object's ``[[s R, t], [0, 1]]``."""
+    sRT = np.eye(4)
+    sRT[:3, :3] = obj.scale * np.asarray(obj.rotation)
+    sRT[:3, 3] = obj.translation
+    return sRT
+
+
+def run_dataset(
+    data: str | Path, config: str | Path | Mapping[str, Any], checkpoint: str | Path | None = None,
+    split: str = "test", limit: int | None = None, *, progress: bool = True,
+    mask_perturb: str | None = None, attribute_names: Sequence[str] = (),
+    overrides: Mapping[str, Any] | None = None, detections: str | Path | None = None,
+) -> DatasetRun:
+    """Run the estimator ``config`` on the GT detections of every frame of ``split``.
+
+    Args:
+        data: the dataset root.
+        config: estimator config (preset name, file or dict); ``checkpoint`` its weights.
+        split: the subset (e.g. ``"test"``, ``"Real/test"``); ``limit``: the first N frames.
+        progress: a progress bar.
+        mask_perturb: ``"erode:N"`` / ``"dilate:N"``: every GT mask eroded or dilated by N
+            pixels before it reaches the estimator.
+        attribute_names: per-object attributes to collect (``visibility``, ``distance``).
+        overrides: top-level estimator config keys replaced (``{"outlier_factor": 2.5}``).
+        detections: a folder of SPD-style segmentation results
+            (``results/mrcnn_results/real_test``: ``results_*_{folder}_{XXXX}.pkl`` with
+            ``pred_class_ids``/``pred_scores``/``pred_masks``, or ``class_ids``/``scores``/
+            ``masks``): the estimator runs on those detections instead of the GT masks, and a
+            prediction's score is its detection's. Not with ``mask_perturb`` or attributes.
+
+    Raises:
+        ConfigError: the split has no frames (the message lists the subsets there are), or
+            ``detections`` is combined with ``mask_perturb`` or attributes.
+        DatasetError: a frame has no results file in ``detections``.
+    """
+    from tqdm import tqdm
+
+    from priorpose.core import NOCS_CATEGORIES, Detection
+    from priorpose.data.nocs_format import list_frames, read_frame
+    from priorpose.estimator import PoseEstimator
+
+    if detections is not None and (mask_perturb is not None or attribute_names):
+        raise ConfigError("detections (saved segmentation results) cannot be combined with "
+                          "mask perturbation or per-object attributes, which need GT masks")
+    perturb = mask_perturbation(mask_perturb)
+    attributes: dict[str, list[np.ndarray]] | None = None
+    if attribute_names:
+        from priorpose.eval.difficulty import ATTRIBUTES, object_attributes
+
+        bad = [n for n in attribute_names if n not in ATTRIBUTES]
+        if bad:
+            raise ConfigError(f"attributes {bad} are not valid. Valid: {list(ATTRIBUTES)}")
+        attributes = {name: [] for name in (*attribute_names, "pred_gt_index")}
+    estimator = PoseEstimator.from_config(config, checkpoint=checkpoint, **dict(overrides or {}))
+    refs = list_frames(data, split, results_dir=detections)
+    if not refs:
+        subsets = sorted({r.subset for r in list_frames(data)})
+        hint = (f"its frames are in subsets {subsets[:8]}: pass one as --split"
+                if subsets else "it holds no frames (*_color.png with a _meta.txt)")
+        raise ConfigError(f"--data {data} has no frames in split {split!r}; {hint}")
+    if limit is not None:
+        refs = refs[:limit]
+    records = []
+    predict_s, n_objects = 0.0, 0
+    for i, ref in enumerate(tqdm(refs, desc="eval", unit="frame", disable=not progress)):
+        nf = read_frame(ref)
+        objs = [o for o in nf.objects if not getattr(o, "is_distractor", False)
+                and o.category in NOCS_CATEGORIES and o.has_pose
+                and np.any(nf.instance_mask == o.instance_id)]
+        if detections is None:
+            dets = [Detection(perturb(nf.instance_mask == o.instance_id), o.category, 1.0)
+                    for o in objs]
+        elif nf.detections is None:
+            raise DatasetError(f"no segmentation results for frame {ref.prefix} in "
+                               f"{detections} (expected results_*_{ref.prefix.parent.name}_"
+                               f"{ref.prefix.name}.pkl)")
+        else:
+            dets = [d for d in nf.detections if d.category is not None and d.mask.any()]
+        t0 = time.perf_counter()
+        preds = estimator.predict(nf.frame, dets) if dets else []
+        predict_s += time.perf_counter() - t0
+        n_objects += len(dets)
+        pred = EvalRecord.from_poses(str(getattr(ref, "name", i)), [], preds)
+        if attributes is not None:
+            for name, values in object_attributes(nf, objs, attribute_names).items():
+                attributes[name].append(values)
+            # the predictions from_poses keeps, in order (its filter): one per GT mask
+            kept = [k for k, p in enumerate(preds) if p.ok or p.category in NOCS_CATEGORIES]
+            if len(preds) != len(objs) or len(kept) != len(pred.pred_class_ids):
+                raise RuntimeError(f"{pred.image_id}: {len(preds)} predictions for "
+                                   f"{len(objs)} GT masks; expected one per mask, in order")
+            attributes["pred_gt_index"].append(np.array(kept, dtype=np.int64))
+        records.append(EvalRecord(
+            pred.image_id,
+            np.array([NOCS_CATEGORIES.index(o.category) + 1 for o in objs], dtype=np.int32),
+            np.stack([_gt_sRT(o) for o in objs]) if objs else np.zeros((0, 4, 4)),
+            np.array([np.asarray(o.size) / o.scale for o in objs]).reshape(-1, 3),
+            np.array([int(bool(o.handle_visible)) for o in objs], dtype=np.int32),
+            pred.pred_class_ids, pred.pred_sRT, pred.pred_scales, pred.pred_scores,
+        ))
+    return DatasetRun(records, 1000 * predict_s / max(n_objects, 1), n_objects, attributes)

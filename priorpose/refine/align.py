@@ -1,0 +1,309 @@
+"""The ``align`` refiner: coarse to fine, a backend's pose seeds a shape-alignment search.
+
+A learned backend reads which way an object faces but its rotation is coarse; a shape
+registration is precise but loses on shape ambiguities (a laptop flipped, a mug's hidden
+handle). For each object, around the input pose ``(R0, t0, s0)``:
+
+1. **Shape**: the backend's reconstruction of the instance (``extras["model_points"]``, NOCS)
+   when it gives one, else the category prior stretched to the pose's size.
+2. **Up**: when a supporting plane is found around the mask
+   (:func:`~priorpose.refine.support_plane.estimate_support_plane`) and the pose's y axis is
+   within ``max_tilt_deg`` of its normal, the y axis is snapped to the normal; a tilted object
+   (not resting upright) keeps its own up axis.
+3. **Search width** from the backend's uncertainty: the angle between its two rotation
+   estimates (the regressed pose and the Umeyama fit of its NOCS, ``extras["regressed_pose"]``
+   and ``extras["umeyama_pose"]``), times ``width_gain``, at least ``min_width_deg``; without
+   a second estimate, ``default_width_deg``. Yaw hypotheses about the up axis: ``n_local``
+   spread over ``±width``, or the full circle (``n_full``) when the width reaches
+   ``full_circle_deg``. Objects symmetric about y get one (their yaw is not observable).
+4. **Registration and score** of each hypothesis with the shared aligner
+   (:class:`~priorpose.refine.shape_fit.ShapeAligner`: rigid then scaled ICP, fitness, RMSE and
+   the free-space/visibility term), plus ``agreement_weight`` times the backend's agreement
+   ``exp(-angle(R, R0)^2 / (2 width^2))``. The input pose, scored the same way with its own
+   shape, is a candidate too; the best candidate is kept, so the chosen pose never scores below
+   the input. A candidate that moved more than ``width + max_extra_rotation_deg`` from the input
+   is dropped.
+5. **Size**: the input size times the fitted scale change, re-measured along the axes the view
+   covers; symmetric categories keep the rotation about y closest to the input's.
+
+Per object, ``extras["refine"]`` records the decision (``accepted``, ``reason``), the width,
+the hypotheses, both scores and ``ms``.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from priorpose.backends.base import ObservationBatch, Refiner
+from priorpose.core.detection import Detection
+from priorpose.core.frame import RGBDFrame
+from priorpose.core.pose import ObjectPose
+from priorpose.core.prior import CategoryPrior
+from priorpose.errors import ConfigError
+from priorpose.geometry import closest_rotation_about_y, geodesic_angle_deg
+from priorpose.refine.shape_fit import (
+    ShapeAligner,
+    ShapeFit,
+    ShapeFitConfig,
+    centred_on_box,
+    clean_points,
+)
+from priorpose.refine.support_plane import estimate_support_plane
+
+__all__ = ["AlignRefiner", "AlignConfig", "rotation_uncertainty_deg"]
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    """Parameters of :class:`AlignRefiner` (angles in degrees; distances as in
+    :class:`~priorpose.refine.shape_fit.ShapeFitConfig`).
+
+    Attributes:
+        use_support_plane: look for the table around the mask.
+        max_tilt_deg: snap the up axis to the table normal only when the input pose's y axis
+            is within this angle of it.
+        width_gain: search half-width = ``width_gain`` x the backend's uncertainty.
+        min_width_deg: smallest search half-width.
+        default_width_deg: the half-width for poses without a second rotation estimate.
+        full_circle_deg: half-widths from this up search the full circle.
+        n_local: yaw hypotheses across ``±width`` (odd numbers include the input's yaw).
+        n_full: yaw hypotheses of a full-circle search.
+        agreement_weight: weight of the agreement with the input rotation in the score.
+        max_extra_rotation_deg: a candidate may end this far beyond the search width.
+        shape: ``"auto"`` (the backend's reconstruction when there is one, else the prior)
+            or ``"prior"``.
+        fit_scale: let the registration change the scale.
+        measure: re-measure along the axes the view covers: ``"none"``, ``"size"`` (the
+            extents) or ``"box"`` (extents and centre; objects without a continuous symmetry
+            only: on a surface of revolution the observed interval across the axis is a chord,
+            and the registration already centres it).
+        icp_distances, icp_iterations, score_distance, rmse_weight, free_space_weight: the
+            registration and score (``ShapeFitConfig``); the search starts finer than the
+            geometric backend's since it starts near the answer.
+        max_points, min_points, outlier_neighbors, outlier_std_ratio: observed-point cleaning.
+        workers: objects refined in parallel threads (Open3D releases the GIL in ICP).
+    """
+
+    use_support_plane: bool = True
+    max_tilt_deg: float = 30.0
+    width_gain: float = 2.0
+    min_width_deg: float = 15.0
+    default_width_deg: float = 20.0
+    full_circle_deg: float = 90.0
+    n_local: int = 3
+    n_full: int = 12
+    agreement_weight: float = 0.1
+    max_extra_rotation_deg: float = 15.0
+    shape: str = "prior"
+    fit_scale: bool = False
+    measure: str = "box"
+    icp_distances: tuple[float, ...] = (0.08, 0.04, 0.02)
+    icp_iterations: int = 30
+    score_distance: float = 0.04
+    rmse_weight: float = 0.5
+    free_space_weight: float = 1.0
+    max_points: int = 600
+    min_points: int = 30
+    outlier_neighbors: int = 20
+    outlier_std_ratio: float = 2.0
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        if self.measure not in ("none", "size", "box"):
+            raise ConfigError(f"measure {self.measure!r} is not valid. Valid: "
+                              "['none', 'size', 'box']")
+        if self.shape not in ("auto", "prior"):
+            raise ConfigError(f"shape {self.shape!r} is not valid. Valid: ['auto', 'prior']")
+        for key in ("n_local", "n_full", "workers"):
+            if int(getattr(self, key)) < 1:
+                raise ConfigError(f"{key} must be >= 1, got {getattr(self, key)}")
+        for key in ("max_tilt_deg", "width_gain", "min_width_deg", "default_width_deg",
+                    "full_circle_deg", "agreement_weight", "max_extra_rotation_deg"):
+            if not float(getattr(self, key)) >= 0:
+                raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)}")
+        if int(self.min_points) < 4:
+            raise ConfigError(f"min_points must be >= 4, got {self.min_points}")
+        self.fit_config()  # validates the registration parameters
+
+    def fit_config(self) -> ShapeFitConfig:
+        """The registration and score parameters, as the shared aligner takes them."""
+        return ShapeFitConfig.of(self)
+
+
+def rotation_uncertainty_deg(pose: ObjectPose, symmetric: bool) -> float | None:
+    """The angle (degrees) between the backend's two rotation estimates of ``pose``, or None.
+
+    The neural backends return the regressed pose and the Umeyama fit of their NOCS in
+    ``extras`` (``"regressed_pose"``, ``"umeyama_pose"``); where they disagree the network is
+    unsure. For objects symmetric about y only the y axes are compared.
+    """
+    a, b = pose.extras.get("regressed_pose"), pose.extras.get("umeyama_pose")
+    if not isinstance(a, dict) or not isinstance(b, dict):
+        return None
+    try:
+        Ra = np.asarray(a["rotation"], dtype=np.float64).reshape(3, 3)
+        Rb = np.asarray(b["rotation"], dtype=np.float64).reshape(3, 3)
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not (np.all(np.isfinite(Ra)) and np.all(np.isfinite(Rb))):
+        return None
+    if symmetric:
+        cos = float(np.clip(Ra[:, 1] @ Rb[:, 1], -1.0, 1.0))
+        return float(np.degrees(np.arccos(cos)))
+    return geodesic_angle_deg(Ra, Rb)
+
+
+def _about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    return Rotation.from_rotvec(np.asarray(axis) / np.linalg.norm(axis) * angle_rad).as_matrix()
+
+
+def _snap_up(R: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """``R`` turned minimally so that its y column is ``normal``."""
+    return Rotation.align_vectors([normal], [R[:, 1]])[0].as_matrix() @ R
+
+
+class AlignRefiner(Refiner):
+    """Shape alignment around each input pose, kept only where it scores higher; see the
+    module docstring."""
+
+    name = "align"
+
+    def __init__(self, config: AlignConfig | None = None, seed: int = 0):
+        self.config = config or AlignConfig()
+        self.seed = int(seed)
+
+    def refine(self, batch: ObservationBatch, poses: list[ObjectPose]) -> list[ObjectPose]:
+        """One pose per batch item: the best-scoring candidate, else the input (with a reason)."""
+        import open3d as o3d
+
+        o3d.utility.random.seed(self.seed)
+
+        def one(i: int) -> ObjectPose:
+            t0 = time.perf_counter()
+            pose = poses[i]
+            try:
+                new_pose, info = self._refine_one(
+                    batch.frame, batch.detections[i], batch.observations[i].points, pose,
+                    batch.priors[i] if i < len(batch.priors) else None)
+            except Exception as e:  # a refiner must never turn a pose into an error
+                new_pose, info = pose, {"accepted": False,
+                                        "reason": f"failed: {type(e).__name__}: {e}"}
+            info["ms"] = (time.perf_counter() - t0) * 1e3
+            return new_pose.replace(extras={**pose.extras, "refine": info})
+
+        workers = min(int(self.config.workers), len(poses))
+        if workers <= 1:
+            return [one(i) for i in range(len(poses))]
+        with ThreadPoolExecutor(workers) as pool:
+            return list(pool.map(one, range(len(poses))))
+
+    def _shape(self, pose: ObjectPose, prior: CategoryPrior | None) -> np.ndarray | None:
+        """``(M, 3)`` the shape in the pose's NOCS frame (``p_cam = ||s|| R p + t``)."""
+        if self.config.shape == "auto":
+            mp = pose.extras.get("model_points")
+            if mp is not None:
+                mp = np.asarray(mp, dtype=np.float64)
+                if mp.ndim == 2 and mp.shape[1] == 3:
+                    mp = mp[np.all(np.isfinite(mp), axis=1)]
+                    if len(mp) >= 16:
+                        return mp
+        if prior is None:
+            return None
+        centred, extents = centred_on_box(prior.points)
+        return centred * (pose.size / np.maximum(extents, 1e-9)) / pose.scale
+
+    def _refine_one(self, frame: RGBDFrame, detection: Detection, observed: np.ndarray,
+                    pose: ObjectPose, prior: CategoryPrior | None,
+                    ) -> tuple[ObjectPose, dict[str, Any]]:
+        cfg = self.config
+
+        def keep(reason: str, **more: Any) -> tuple[ObjectPose, dict[str, Any]]:
+            return pose, {"accepted": False, "reason": reason, **more}
+
+        if not pose.ok:
+            return keep(f"input pose is not ok ({pose.status.value})")
+        if not pose.scale > 0:
+            return keep("input pose has zero size")
+        points = clean_points(observed, cfg.max_points, cfg.outlier_neighbors,
+                              cfg.outlier_std_ratio, self.seed)
+        if len(points) < cfg.min_points:
+            return keep(f"too few observed points ({len(points)} < {cfg.min_points})")
+        shape = self._shape(pose, prior)
+        if shape is None:
+            return keep("no model points and no prior")
+        symmetric = prior is not None and prior.symmetry.kind == "continuous_y"
+
+        plane = None
+        if cfg.use_support_plane:
+            plane = estimate_support_plane(frame, detection.mask, points, seed=self.seed)
+        R0, t0, s0 = pose.rotation, pose.translation, pose.scale
+        up, snapped = R0[:, 1], False
+        if plane is not None:
+            tilt = float(np.degrees(np.arccos(np.clip(R0[:, 1] @ plane.normal, -1.0, 1.0))))
+            if tilt <= cfg.max_tilt_deg:
+                up, snapped = plane.normal, True
+        base = _snap_up(R0, up) if snapped else R0
+
+        uncertainty = rotation_uncertainty_deg(pose, symmetric)
+        width = (cfg.default_width_deg if uncertainty is None
+                 else max(cfg.min_width_deg, cfg.width_gain * uncertainty))
+        if symmetric:
+            yaws = np.zeros(1)
+        elif width >= cfg.full_circle_deg:
+            width = 180.0
+            yaws = np.arange(cfg.n_full) * 2 * np.pi / cfg.n_full
+        elif cfg.n_local == 1:
+            yaws = np.zeros(1)
+        else:
+            yaws = np.radians(np.linspace(-width, width, int(cfg.n_local)))
+
+        aligner = ShapeAligner(points, shape, frame, plane, cfg.fit_config())
+        sigma = np.radians(max(width, 1e-3))
+
+        def scored(fit: ShapeFit) -> float:
+            angle = np.radians(geodesic_angle_deg(fit.R, R0)) if not symmetric else \
+                np.arccos(np.clip(fit.R[:, 1] @ R0[:, 1], -1.0, 1.0))
+            return fit.score + cfg.agreement_weight * float(np.exp(-0.5 * (angle / sigma) ** 2))
+
+        start = aligner.evaluate(R0, t0, s0)
+        candidates: list[tuple[float, ShapeFit, str]] = [(scored(start), start, "input")]
+        limit = width + cfg.max_extra_rotation_deg
+        for yaw in yaws:
+            R_h = _about(up, float(yaw)) @ base
+            fit = aligner.register(R_h, t0, s0, fit_scale=cfg.fit_scale)
+            if snapped:  # stay upright on the table
+                fit = aligner.evaluate(_snap_up(fit.R, plane.normal), fit.t, fit.scale)
+            if not symmetric and geodesic_angle_deg(fit.R, R0) > limit:
+                continue
+            candidates.append((scored(fit), fit, "search"))
+        best_score, best, kind = max(candidates, key=lambda c: c[0])
+        info: dict[str, Any] = {
+            "score_before": candidates[0][0], "score_after": best_score,
+            "fitness_before": start.fitness, "fitness_after": best.fitness,
+            "width_deg": width, "uncertainty_deg": uncertainty, "n_hypotheses": len(yaws),
+            "support_plane": plane is not None, "snapped_up": snapped,
+            "shape": "instance" if shape is not None and cfg.shape == "auto"
+            and pose.extras.get("model_points") is not None else "prior",
+        }
+        if kind == "input":
+            return keep("no candidate scored higher than the input", **info)
+        R = best.R
+        if symmetric:
+            R = closest_rotation_about_y(R, R0)
+        size = pose.size * (best.scale / s0)
+        t = best.t
+        if cfg.measure == "size":
+            size = aligner.measure_size(R, t, size, symmetric)
+        elif cfg.measure == "box" and not symmetric:
+            t, size = aligner.measure_box(R, t, size, symmetric)
+        info.update(rotation_change_deg=geodesic_angle_deg(R, R0),
+                    translation_change_m=float(np.linalg.norm(t - t0)),
+                    scale_change=float(best.scale / s0 - 1.0))
+        return pose.replace(rotation=R, translation=t, size=size), \
+            {"accepted": True, "reason": "higher score", **info}

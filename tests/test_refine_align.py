@@ -1,0 +1,171 @@
+"""The ``align`` refiner: it recovers a coarse yaw, never ends below its input's score, keeps a
+tilted object's own up axis and a symmetric object's canonical yaw."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from priorpose.backends.base import ObservationBatch
+from priorpose.core import CameraIntrinsics, Detection, ObjectPose, PoseStatus
+from priorpose.core.prior import load_default_priors
+from priorpose.errors import ConfigError
+from priorpose.estimator import PoseEstimator
+from priorpose.eval.pose_errors import pose_error
+from priorpose.geometry import closest_rotation_about_y, geodesic_angle_deg
+from priorpose.observation import extract_observation
+from priorpose.refine import AlignConfig, AlignRefiner, ShapeAligner
+from priorpose.refine.align import rotation_uncertainty_deg
+from priorpose.refine.shape_fit import centred_on_box, clean_points
+from priorpose.refine.support_plane import estimate_support_plane
+from priorpose.synth import render_scene, sample_scene
+
+INTR = CameraIntrinsics(577.5, 577.5, 319.5, 239.5, 640, 480)
+PRIORS = load_default_priors()
+
+
+def _scene_object(category: str, seed: int = 3):
+    """A rendered SynthNOCS-style val scene and its largest object of ``category``."""
+    for s in range(seed, seed + 40):
+        scene = render_scene(sample_scene(s, INTR, split="val", n_objects=(2, 3),
+                                          n_distractors=0, categories=[category]), seed=s)
+        objs = [o for o in scene.objects if o.category == category and o.n_pixels > 1500]
+        if objs:
+            return scene, max(objs, key=lambda o: o.n_pixels)
+    raise AssertionError(f"no visible {category} in the scenes tried")
+
+
+def _batch(scene, obj) -> ObservationBatch:
+    mask = scene.instance_mask == obj.instance_id
+    frame = scene.frame
+    obs = extract_observation(frame.color, frame.depth, frame.intrinsics, mask, n_points=1024,
+                              rng=np.random.default_rng(0))
+    det = Detection(mask, obj.category)
+    return ObservationBatch(frame, [det], [obs], [obj.category], [PRIORS[obj.category]])
+
+
+def _gt_pose(obj) -> ObjectPose:
+    return ObjectPose(obj.category, obj.rotation, obj.translation, obj.size)
+
+
+def _turned(pose: ObjectPose, yaw_deg: float, tilt_deg: float = 0.0) -> ObjectPose:
+    """``pose`` turned about its own y axis by ``yaw_deg``, then tilted about its x axis."""
+    from scipy.spatial.transform import Rotation
+
+    R = pose.rotation
+    yaw = Rotation.from_rotvec(R[:, 1] * np.radians(yaw_deg)).as_matrix()
+    tilt = Rotation.from_rotvec(R[:, 0] * np.radians(tilt_deg)).as_matrix()
+    return pose.replace(rotation=tilt @ yaw @ R)
+
+
+def _score(batch: ObservationBatch, pose: ObjectPose, cfg: AlignConfig) -> float:
+    """The score the refiner compares (the shared aligner, prior shape, no agreement term)."""
+    prior = batch.priors[0]
+    points = clean_points(batch.observations[0].points, cfg.max_points, cfg.outlier_neighbors,
+                          cfg.outlier_std_ratio, 0)
+    plane = estimate_support_plane(batch.frame, batch.detections[0].mask, points)
+    centred, ext = centred_on_box(prior.points)
+    shape = centred * (pose.size / ext) / pose.scale
+    aligner = ShapeAligner(points, shape, batch.frame, plane, cfg.fit_config())
+    return aligner.evaluate(pose.rotation, pose.translation, pose.scale).score
+
+
+def test_recovers_a_coarse_yaw_and_never_scores_below_its_input():
+    scene, obj = _scene_object("camera")
+    batch = _batch(scene, obj)
+    gt = _gt_pose(obj)
+    cfg = AlignConfig(default_width_deg=25.0)
+    refiner = AlignRefiner(cfg)
+    for yaw in (-14.0, 9.0):
+        start = _turned(gt, yaw).replace(translation=gt.translation + [0.006, -0.004, 0.008])
+        out = refiner.refine(batch, [start])[0]
+        info = out.extras["refine"]
+        assert info["accepted"], info["reason"]
+        assert info["snapped_up"] and info["support_plane"]
+        assert info["score_after"] >= info["score_before"]
+        assert _score(batch, out, cfg) >= _score(batch, start, cfg) - 1e-9
+        gt_sRT = gt.sRT
+        r0, t0 = pose_error(start.sRT, gt_sRT, symmetric=False)
+        r1, t1 = pose_error(out.sRT, gt_sRT, symmetric=False)
+        assert r1 < 5.0 and r1 < r0 / 2, (yaw, r0, r1)
+        assert t1 < t0, (yaw, t0, t1)
+        assert info["ms"] > 0
+
+
+def test_keeps_the_input_when_nothing_scores_higher():
+    scene, obj = _scene_object("camera")
+    batch = _batch(scene, obj)
+    gt = _gt_pose(obj)
+    # a search that can only look far away from the (correct) input: nothing beats it
+    cfg = AlignConfig(default_width_deg=60.0, n_local=2, full_circle_deg=170.0)
+    out = AlignRefiner(cfg).refine(batch, [gt])[0]
+    info = out.extras["refine"]
+    assert not info["accepted"] and "no candidate" in info["reason"]
+    np.testing.assert_array_equal(out.rotation, gt.rotation)
+    np.testing.assert_array_equal(out.translation, gt.translation)
+
+
+def test_up_snapping_is_skipped_for_a_tilted_object():
+    scene, obj = _scene_object("camera")
+    batch = _batch(scene, obj)
+    gt = _gt_pose(obj)
+    refiner = AlignRefiner(AlignConfig(max_tilt_deg=30.0))
+    slightly = refiner.refine(batch, [_turned(gt, 0.0, tilt_deg=12.0)])[0].extras["refine"]
+    assert slightly["support_plane"] and slightly["snapped_up"]
+    tilted = refiner.refine(batch, [_turned(gt, 0.0, tilt_deg=50.0)])[0]
+    info = tilted.extras["refine"]
+    assert info["support_plane"] and not info["snapped_up"]
+    if info["accepted"]:  # the search stays about the pose's own up axis, within its width
+        assert geodesic_angle_deg(tilted.rotation, _turned(gt, 0.0, 50.0).rotation) <= \
+            info["width_deg"] + refiner.config.max_extra_rotation_deg + 1e-6
+
+
+def test_a_symmetric_category_keeps_its_canonical_yaw():
+    scene, obj = _scene_object("can")
+    batch = _batch(scene, obj)
+    gt = _gt_pose(obj)
+    for yaw in (0.0, 70.0, -130.0):
+        start = _turned(gt, yaw, tilt_deg=6.0).replace(
+            translation=gt.translation + [0.005, 0.0, -0.006])
+        out = AlignRefiner().refine(batch, [start])[0]
+        assert out.extras["refine"]["n_hypotheses"] == 1
+        # the yaw about y is the input's: the closest rotation about y to the input is itself
+        canon = closest_rotation_about_y(out.rotation, start.rotation)
+        assert geodesic_angle_deg(canon, out.rotation) < 1e-6
+        r1, t1 = pose_error(out.sRT, gt.sRT, symmetric=True)
+        assert r1 < 3.0 and t1 < 1.0, (yaw, r1, t1)
+
+
+def test_uncertainty_comes_from_the_backends_two_estimates():
+    R = np.eye(3)
+    from scipy.spatial.transform import Rotation
+
+    Rb = Rotation.from_rotvec([0.0, np.radians(20.0), 0.0]).as_matrix()
+    pose = ObjectPose("camera", R, [0, 0, 1.0], [0.1, 0.1, 0.1], extras={
+        "regressed_pose": {"rotation": R.tolist()}, "umeyama_pose": {"rotation": Rb.tolist()}})
+    assert rotation_uncertainty_deg(pose, symmetric=False) == pytest.approx(20.0, abs=1e-6)
+    assert rotation_uncertainty_deg(pose, symmetric=True) == pytest.approx(0.0, abs=1e-6)
+    assert rotation_uncertainty_deg(pose.replace(extras={}), symmetric=False) is None
+
+
+def test_failed_or_bad_inputs_are_returned_unchanged_with_a_reason():
+    scene, obj = _scene_object("camera")
+    batch = _batch(scene, obj)
+    failed = ObjectPose.failure("camera", PoseStatus.BACKEND_FAILED, "x")
+    out = AlignRefiner().refine(batch, [failed])[0]
+    assert not out.ok and "not ok" in out.extras["refine"]["reason"]
+    with pytest.raises(ConfigError, match="shape"):
+        AlignConfig(shape="mesh")
+    with pytest.raises(ConfigError, match="n_local"):
+        AlignConfig(n_local=0)
+
+
+def test_the_registered_preset_runs_end_to_end():
+    scene, obj = _scene_object("mug")
+    est = PoseEstimator.from_config("priorpose-align")
+    det = Detection(scene.instance_mask == obj.instance_id, "mug")
+    pose = est.predict(scene.frame, [det])[0]
+    assert pose.ok and "refine" in pose.extras and "refine_error" not in pose.extras
+    assert pose.extras["refine"]["ms"] > 0
+    r, t = pose_error(pose.sRT, _gt_pose(obj).sRT, symmetric=not obj.handle_visible)
+    assert t < 5.0
