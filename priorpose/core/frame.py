@@ -137,7 +137,7 @@ class RGBDFrame:
                 single-channel 16-bit image (colour and depth swapped?), or the depth file is
                 8-bit (it cannot hold millimetres).
         """
-        from priorpose.core.images import read_image
+        from priorpose.core.images import as_rgb, read_image
 
         color = read_image(color_path, "colour image (RGB PNG/JPEG)")
         depth = read_image(depth_path, "depth image (uint16 PNG in mm, or float TIFF in m)")
@@ -145,10 +145,7 @@ class RGBDFrame:
             raise InvalidInputError(
                 f"colour image {color_path} is a single-channel {color.dtype} image, which is "
                 f"what a depth image looks like: are colour and depth swapped?")
-        if color.ndim == 2:
-            color = np.repeat(color[..., None], 3, axis=2)  # greyscale
-        elif color.shape[-1] == 4:
-            color = color[..., :3]  # drop alpha
+        color = as_rgb(color)
         if depth.ndim == 3:
             if depth.dtype != np.uint8 or depth.shape[-1] < 3:
                 raise InvalidInputError(f"depth image {depth_path} has {depth.shape[-1]} "

@@ -8,7 +8,7 @@ import numpy as np
 
 from priorpose.errors import InvalidInputError, PriorPoseError
 
-__all__ = ["read_image"]
+__all__ = ["read_image", "as_rgb"]
 
 
 def read_image(path: str | Path, what: str,
@@ -39,3 +39,12 @@ def read_image(path: str | Path, what: str,
     except (OSError, ValueError, SyntaxError) as e:
         raise error(f"cannot read {p} ({what}): {e}; the file may be truncated or "
                     "corrupt") from None
+
+
+def as_rgb(img: np.ndarray) -> np.ndarray:
+    """``(H, W, 3)`` RGB from a decoded colour image: greyscale repeated, alpha dropped (the
+    dtype is kept)."""
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    return np.ascontiguousarray(img[..., :3])
+

@@ -50,7 +50,7 @@ from PIL import Image
 from priorpose.core.camera import CameraIntrinsics
 from priorpose.core.detection import Detection
 from priorpose.core.frame import RGBDFrame, decode_encoded_depth
-from priorpose.core.images import read_image
+from priorpose.core.images import as_rgb, read_image
 from priorpose.core.prior import NOCS_CATEGORIES
 from priorpose.data import safe_pickle
 from priorpose.errors import DatasetError, PriorPoseError
@@ -526,10 +526,8 @@ def read_frame(
     Raises:
         DatasetError: a file is missing, unreadable or inconsistent (the message names it).
     """
-    color = _open_image(ref.path("color.png"), "RGB colour image")
-    if color.ndim == 2:
-        color = np.repeat(color[..., None], 3, axis=2)
-    color = np.ascontiguousarray(color[..., :3]).astype(np.uint8, copy=False)
+    color = as_rgb(_open_image(ref.path("color.png"), "RGB colour image")).astype(np.uint8,
+                                                                                   copy=False)
     depth_img = _open_image(ref.depth_path, "depth PNG (uint16 mm)")
     depth_mm = decode_depth(depth_img, str(ref.depth_path))
     mask = _read_mask(ref.path("mask.png"))

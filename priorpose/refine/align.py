@@ -38,7 +38,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from priorpose.backends.base import ObservationBatch, Refiner
 from priorpose.core.detection import Detection
@@ -46,13 +45,20 @@ from priorpose.core.frame import RGBDFrame
 from priorpose.core.pose import ObjectPose
 from priorpose.core.prior import CategoryPrior
 from priorpose.errors import ConfigError
-from priorpose.geometry import closest_rotation_about_y, geodesic_angle_deg
+from priorpose.geometry import (
+    closest_rotation_about_y,
+    geodesic_angle_deg,
+    rotation_about_axis,
+    y_axis_angle_deg,
+)
 from priorpose.refine.shape_fit import (
     ShapeAligner,
     ShapeFit,
     ShapeFitConfig,
-    centred_on_box,
     clean_points,
+    instance_points,
+    prior_shape_metric,
+    snap_up,
 )
 from priorpose.refine.support_plane import estimate_support_plane
 
@@ -153,19 +159,7 @@ def rotation_uncertainty_deg(pose: ObjectPose, symmetric: bool) -> float | None:
         return None
     if not (np.all(np.isfinite(Ra)) and np.all(np.isfinite(Rb))):
         return None
-    if symmetric:
-        cos = float(np.clip(Ra[:, 1] @ Rb[:, 1], -1.0, 1.0))
-        return float(np.degrees(np.arccos(cos)))
-    return geodesic_angle_deg(Ra, Rb)
-
-
-def _about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    return Rotation.from_rotvec(np.asarray(axis) / np.linalg.norm(axis) * angle_rad).as_matrix()
-
-
-def _snap_up(R: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """``R`` turned minimally so that its y column is ``normal``."""
-    return Rotation.align_vectors([normal], [R[:, 1]])[0].as_matrix() @ R
+    return (y_axis_angle_deg if symmetric else geodesic_angle_deg)(Ra, Rb)
 
 
 class AlignRefiner(Refiner):
@@ -203,20 +197,17 @@ class AlignRefiner(Refiner):
         with ThreadPoolExecutor(workers) as pool:
             return list(pool.map(one, range(len(poses))))
 
-    def _shape(self, pose: ObjectPose, prior: CategoryPrior | None) -> np.ndarray | None:
-        """``(M, 3)`` the shape in the pose's NOCS frame (``p_cam = ||s|| R p + t``)."""
+    def _shape(self, pose: ObjectPose, prior: CategoryPrior | None,
+               ) -> tuple[np.ndarray, str] | None:
+        """``(M, 3)`` the shape in the pose's NOCS frame (``p_cam = ||s|| R p + t``) and which
+        one it is (``"instance"`` or ``"prior"``); None without either."""
         if self.config.shape == "auto":
-            mp = pose.extras.get("model_points")
+            mp = instance_points(pose.extras, min_points=16)
             if mp is not None:
-                mp = np.asarray(mp, dtype=np.float64)
-                if mp.ndim == 2 and mp.shape[1] == 3:
-                    mp = mp[np.all(np.isfinite(mp), axis=1)]
-                    if len(mp) >= 16:
-                        return mp
+                return mp, "instance"
         if prior is None:
             return None
-        centred, extents = centred_on_box(prior.points)
-        return centred * (pose.size / np.maximum(extents, 1e-9)) / pose.scale
+        return prior_shape_metric(prior.points, pose.size) / pose.scale, "prior"
 
     def _refine_one(self, frame: RGBDFrame, detection: Detection, observed: np.ndarray,
                     pose: ObjectPose, prior: CategoryPrior | None,
@@ -234,9 +225,10 @@ class AlignRefiner(Refiner):
                               cfg.outlier_std_ratio, self.seed)
         if len(points) < cfg.min_points:
             return keep(f"too few observed points ({len(points)} < {cfg.min_points})")
-        shape = self._shape(pose, prior)
-        if shape is None:
+        found = self._shape(pose, prior)
+        if found is None:
             return keep("no model points and no prior")
+        shape, shape_kind = found
         symmetric = prior is not None and prior.symmetry.kind == "continuous_y"
 
         plane = None
@@ -248,7 +240,7 @@ class AlignRefiner(Refiner):
             tilt = float(np.degrees(np.arccos(np.clip(R0[:, 1] @ plane.normal, -1.0, 1.0))))
             if tilt <= cfg.max_tilt_deg:
                 up, snapped = plane.normal, True
-        base = _snap_up(R0, up) if snapped else R0
+        base = snap_up(R0, up) if snapped else R0
 
         uncertainty = rotation_uncertainty_deg(pose, symmetric)
         width = (cfg.default_width_deg if uncertainty is None
@@ -267,18 +259,18 @@ class AlignRefiner(Refiner):
         sigma = np.radians(max(width, 1e-3))
 
         def scored(fit: ShapeFit) -> float:
-            angle = np.radians(geodesic_angle_deg(fit.R, R0)) if not symmetric else \
-                np.arccos(np.clip(fit.R[:, 1] @ R0[:, 1], -1.0, 1.0))
+            angle = np.radians((y_axis_angle_deg if symmetric else geodesic_angle_deg)(fit.R, R0))
             return fit.score + cfg.agreement_weight * float(np.exp(-0.5 * (angle / sigma) ** 2))
 
         start = aligner.evaluate(R0, t0, s0)
         candidates: list[tuple[float, ShapeFit, str]] = [(scored(start), start, "input")]
         limit = width + cfg.max_extra_rotation_deg
         for yaw in yaws:
-            R_h = _about(up, float(yaw)) @ base
-            fit = aligner.register(R_h, t0, s0, fit_scale=cfg.fit_scale)
+            R, t, scale = aligner.align(rotation_about_axis(up, float(yaw)) @ base, t0, s0,
+                                        fit_scale=cfg.fit_scale)
             if snapped:  # stay upright on the table
-                fit = aligner.evaluate(_snap_up(fit.R, plane.normal), fit.t, fit.scale)
+                R = snap_up(R, up)
+            fit = aligner.evaluate(R, t, scale)
             if not symmetric and geodesic_angle_deg(fit.R, R0) > limit:
                 continue
             candidates.append((scored(fit), fit, "search"))
@@ -287,9 +279,7 @@ class AlignRefiner(Refiner):
             "score_before": candidates[0][0], "score_after": best_score,
             "fitness_before": start.fitness, "fitness_after": best.fitness,
             "width_deg": width, "uncertainty_deg": uncertainty, "n_hypotheses": len(yaws),
-            "support_plane": plane is not None, "snapped_up": snapped,
-            "shape": "instance" if shape is not None and cfg.shape == "auto"
-            and pose.extras.get("model_points") is not None else "prior",
+            "support_plane": plane is not None, "snapped_up": snapped, "shape": shape_kind,
         }
         if kind == "input":
             return keep("no candidate scored higher than the input", **info)
@@ -301,7 +291,7 @@ class AlignRefiner(Refiner):
         if cfg.measure == "size":
             size = aligner.measure_size(R, t, size, symmetric)
         elif cfg.measure == "box" and not symmetric:
-            t, size = aligner.measure_box(R, t, size, symmetric)
+            t, size = aligner.measure_box(R, t, size)
         info.update(rotation_change_deg=geodesic_angle_deg(R, R0),
                     translation_change_m=float(np.linalg.norm(t - t0)),
                     scale_change=float(best.scale / s0 - 1.0))

@@ -52,6 +52,7 @@ from priorpose.geometry.pose_update import (
     invert_similarity,
     split_similarity,
 )
+from priorpose.refine.shape_fit import instance_points, prior_shape_metric
 
 __all__ = ["IcpRefiner", "IcpRefinerConfig", "model_points_cam"]
 
@@ -150,28 +151,12 @@ def model_points_cam(pose: ObjectPose, prior: CategoryPrior | None) -> np.ndarra
     otherwise the prior, centred on its box and stretched per axis so that its extents equal
     ``pose.size``, then ``R p + t``. None when neither gives finite points.
     """
-    mp = _instance_points(pose)
+    mp = instance_points(pose.extras)
     if mp is not None:
         return pose.nocs_to_cam(mp)
     if prior is None:
         return None
-    p = np.asarray(prior.points, dtype=np.float64)
-    lo, hi = p.min(0), p.max(0)
-    ext = np.maximum(hi - lo, 1e-9)
-    metric = (p - (lo + hi) / 2) * (pose.size / ext)
-    return metric @ pose.rotation.T + pose.translation
-
-
-def _instance_points(pose: ObjectPose) -> np.ndarray | None:
-    """The finite rows of ``pose.extras["model_points"]`` (NOCS, ``(M, 3)``), None if unusable."""
-    mp = pose.extras.get("model_points")
-    if mp is None:
-        return None
-    mp = np.asarray(mp, dtype=np.float64)
-    if mp.ndim != 2 or mp.shape[1] != 3:
-        return None
-    mp = mp[np.all(np.isfinite(mp), axis=1)]
-    return mp if len(mp) >= 4 else None
+    return prior_shape_metric(prior.points, pose.size) @ pose.rotation.T + pose.translation
 
 
 def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
@@ -246,7 +231,7 @@ class IcpRefiner(Refiner):
 
         eval_dist = cfg.eval_distance * scale
         fit0, rmse0 = _fit(source, target, eval_dist)
-        instance = _instance_points(pose) is not None
+        instance = instance_points(pose.extras) is not None
         mode = ("full" if instance else "none") if cfg.rotation == "auto" else cfg.rotation
         with_scale = instance if cfg.with_scale == "auto" else bool(cfg.with_scale)
         T = self._register(source, target, scale, with_scale)

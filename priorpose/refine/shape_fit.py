@@ -29,6 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial.transform import Rotation
 
 from priorpose.core.frame import RGBDFrame
 from priorpose.errors import ConfigError
@@ -36,7 +37,7 @@ from priorpose.geometry.pose_update import invert_similarity, split_similarity
 from priorpose.refine.support_plane import SupportPlane
 
 __all__ = ["ShapeFitConfig", "ShapeFit", "ShapeAligner", "clean_points", "frame_with_up",
-           "centred_on_box"]
+           "snap_up", "centred_on_box", "prior_shape_metric", "instance_points"]
 
 _reg = o3d.pipelines.registration
 
@@ -123,12 +124,37 @@ def frame_with_up(up: np.ndarray, towards: np.ndarray) -> np.ndarray:
     return np.stack([np.cross(y, z), y, z], 1)
 
 
+def snap_up(R: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """``R`` turned minimally (about ``y x up``) so that its y column is ``up``."""
+    return Rotation.align_vectors([up], [R[:, 1]])[0].as_matrix() @ R
+
+
 def centred_on_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(M, 3)`` points moved so that their tight box is centred on the origin, and its
     ``(3,)`` extents (the NOCS origin is the centre of the tight box)."""
     p = np.asarray(points, dtype=np.float64)
     lo, hi = p.min(0), p.max(0)
     return p - (lo + hi) / 2, hi - lo
+
+
+def prior_shape_metric(prior_points: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """``(M, 3)`` metres: the prior centred on its box and stretched per axis so that its
+    extents equal ``size`` (the category's mean shape at a pose's size, canonical axes)."""
+    centred, extents = centred_on_box(prior_points)
+    return centred * (np.asarray(size, dtype=np.float64) / np.maximum(extents, 1e-9))
+
+
+def instance_points(extras: dict, min_points: int = 4) -> np.ndarray | None:
+    """The finite rows of a backend's reconstruction ``extras["model_points"]`` (``(M, 3)``
+    NOCS), or None when it is missing, malformed or has fewer than ``min_points`` rows."""
+    mp = extras.get("model_points")
+    if mp is None:
+        return None
+    mp = np.asarray(mp, dtype=np.float64)
+    if mp.ndim != 2 or mp.shape[1] != 3:
+        return None
+    mp = mp[np.all(np.isfinite(mp), axis=1)]
+    return mp if len(mp) >= min_points else None
 
 
 class ShapeAligner:
@@ -147,6 +173,7 @@ class ShapeAligner:
         self.config = config or ShapeFitConfig()
         self.points = np.asarray(points, dtype=np.float64)
         self.shape = np.asarray(shape, dtype=np.float64)
+        self.extents = np.ptp(self.shape, axis=0)
         self.frame = frame
         self.plane = plane
         self.source = _cloud(self.points)
@@ -156,7 +183,7 @@ class ShapeAligner:
     def initial_scale_and_centre(self, R0: np.ndarray) -> tuple[float, np.ndarray]:
         """Metres per shape unit and the box centre (camera, m) for the rotation ``R0``, from
         the observed extents (the height above the table when there is one)."""
-        extents = np.ptp(self.shape, axis=0)
+        extents = self.extents
         local = self.points @ R0  # coordinates along the hypothesis' canonical axes
         observed = np.percentile(local, 99, axis=0) - np.percentile(local, 1, axis=0)
         scale = float(np.max(observed / np.maximum(extents, 1e-6)))
@@ -175,7 +202,13 @@ class ShapeAligner:
 
     def register(self, R0: np.ndarray, t0: np.ndarray, s0: float,
                  distances: tuple[float, ...] | None = None, fit_scale: bool = True) -> ShapeFit:
-        """Register the hypothesis ``(R0, t0, s0)`` and score the result.
+        """Register the hypothesis ``(R0, t0, s0)`` (:meth:`align`) and score the result."""
+        return self.evaluate(*self.align(R0, t0, s0, distances, fit_scale))
+
+    def align(self, R0: np.ndarray, t0: np.ndarray, s0: float,
+              distances: tuple[float, ...] | None = None, fit_scale: bool = True,
+              ) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(R, t, scale)``: the hypothesis ``(R0, t0, s0)`` registered, not scored.
 
         Args:
             R0, t0, s0: ``p_cam = s0 R0 p + t0``.
@@ -212,7 +245,7 @@ class ShapeAligner:
                                                criteria).transformation
                 Q2, c2, d2 = split_similarity(np.asarray(T2))
                 R, scale, t = Q2 @ R, c2 * scale, c2 * Q2 @ t + d2
-        return self.evaluate(R, t, scale)
+        return R, t, scale
 
     def evaluate(self, R: np.ndarray, t: np.ndarray, scale: float) -> ShapeFit:
         """The score of the pose ``p_cam = scale R p + t`` as it is (nothing moved)."""
@@ -278,19 +311,14 @@ class ShapeAligner:
             size[0] = size[2] = max(size[0], size[2])
         return size
 
-    def measure_box(self, R: np.ndarray, t: np.ndarray, size: np.ndarray,
-                    symmetric: bool) -> tuple[np.ndarray, np.ndarray]:
+    def measure_box(self, R: np.ndarray, t: np.ndarray,
+                    size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(t, size)`` with the box re-measured on the axes the view covers: there the size
         is the observed extent (as :meth:`measure_size`) and the centre the middle of the
-        observed interval; other axes keep ``t`` and ``size``."""
+        observed interval; other axes keep ``t`` and ``size``. For objects without a
+        continuous symmetry (across a surface of revolution the interval is a chord)."""
         local = (self.points - t) @ R  # metric, canonical axes
         lo, hi = np.percentile(local, 0.5, axis=0), np.percentile(local, 99.5, axis=0)
         covered = (hi - lo >= 0.9 * size) & (hi - lo <= 1.5 * size)
-        if symmetric:  # x and z are one radial extent: re-measure both or neither
-            covered[[0, 2]] = covered[0] and covered[2]
         shift = np.where(covered, (lo + hi) / 2, 0.0)
-        size = np.where(covered, hi - lo, size)
-        if symmetric:
-            size[0] = size[2] = max(size[0], size[2])
-        return t + R @ shift, size
-
+        return t + R @ shift, np.where(covered, hi - lo, size)

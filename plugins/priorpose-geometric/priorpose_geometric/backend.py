@@ -47,9 +47,9 @@ from priorpose.refine.shape_fit import (
     centred_on_box,
     clean_points,
     frame_with_up,
+    snap_up,
 )
 from priorpose.refine.support_plane import estimate_support_plane
-from scipy.spatial.transform import Rotation
 
 __all__ = ["GeometricBackend", "GeometricConfig"]
 
@@ -181,7 +181,7 @@ class GeometricBackend(Backend):
         # Polish: rigid ICP onto the prior stretched to that size, then measure the size again.
         R, t = aligner.polish(model * (size / extents), R, best.t, best.scale)
         if plane is not None:  # upright on the table: the canonical y axis is its normal
-            R = Rotation.align_vectors([plane.normal], [R[:, 1]])[0].as_matrix() @ R
+            R = snap_up(R, plane.normal)
         size = aligner.measure_size(R, t, size, symmetric)
         extras: dict[str, Any] = {
             "fitness": best.fitness,
