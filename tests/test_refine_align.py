@@ -131,7 +131,7 @@ def test_a_symmetric_category_keeps_its_canonical_yaw():
         assert out.extras["refine"]["n_hypotheses"] == 1
         # the yaw about y is the input's: the closest rotation about y to the input is itself
         canon = closest_rotation_about_y(out.rotation, start.rotation)
-        assert geodesic_angle_deg(canon, out.rotation) < 1e-6
+        assert geodesic_angle_deg(canon, out.rotation) < 1e-4  # degrees: float64 round-off only
         r1, t1 = pose_error(out.sRT, gt.sRT, symmetric=True)
         assert r1 < 3.0 and t1 < 1.0, (yaw, r1, t1)
 

@@ -296,11 +296,20 @@ class PoseEstimator:
             return
         for j, p in zip(ok, refined):
             why = ("is not an ObjectPose" if not isinstance(p, ObjectPose) else
-                   "is not ok" if not p.ok else p.problem())
+                   "is not ok" if not p.ok else _pose_problem(p))
             if why is None:
                 poses[j] = p
             else:
                 keep(j, f"refiner {name} returned a pose that {why}")
+
+
+def _pose_problem(pose: ObjectPose) -> str | None:
+    """:meth:`ObjectPose.problem`, plus the estimator's own rule: an ok pose of an object seen
+    by the camera is in front of it (``t_z > 0``)."""
+    problem = pose.problem()
+    if problem is None and pose.ok and not pose.translation[2] > 0:
+        problem = f"is behind the camera (t_z = {pose.translation[2]:.3g} m)"
+    return problem
 
 
 def _checked(pose: Any, category: str, score: float, source: str) -> ObjectPose:
@@ -310,7 +319,7 @@ def _checked(pose: Any, category: str, score: float, source: str) -> ObjectPose:
         return ObjectPose.failure(category, PoseStatus.BACKEND_FAILED,
                                   f"{source} returned a {type(pose).__name__}, not an ObjectPose",
                                   score)
-    problem = pose.problem()
+    problem = _pose_problem(pose)
     if problem is not None:
         return ObjectPose.failure(category, PoseStatus.BACKEND_FAILED,
                                   f"{source} returned an invalid pose: {problem}", score)

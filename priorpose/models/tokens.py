@@ -72,4 +72,9 @@ class PriorTokenizer(nn.Module):
         if cid.numel() and (int(cid.min()) < 0 or int(cid.max()) >= self.n_categories):
             raise InvalidInputError(f"category_id must be in [0, {self.n_categories}), "
                                     f"got {cid.tolist()}")
-        return self.proj(torch.cat([self.learn[cid], self.geo(prior)], -1))
+        # a one-hot product, not ``self.learn[cid]``: the backward of advanced indexing
+        # accumulates rows in a thread-dependent order on CPU (2-thread training was not
+        # reproducible); the product gives the same values and a deterministic gradient
+        onehot = torch.nn.functional.one_hot(cid, self.n_categories).to(self.learn.dtype)
+        learn = torch.einsum("bc,cmd->bmd", onehot, self.learn)
+        return self.proj(torch.cat([learn, self.geo(prior)], -1))

@@ -174,10 +174,6 @@ class AlignRefiner(Refiner):
 
     def refine(self, batch: ObservationBatch, poses: list[ObjectPose]) -> list[ObjectPose]:
         """One pose per batch item: the best-scoring candidate, else the input (with a reason)."""
-        import open3d as o3d
-
-        o3d.utility.random.seed(self.seed)
-
         def one(i: int) -> ObjectPose:
             t0 = time.perf_counter()
             pose = poses[i]

@@ -10,10 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 from scipy.ndimage import binary_dilation
 
 from priorpose.core.frame import RGBDFrame
+from priorpose.geometry.plane import fit_plane_ransac
 
 __all__ = ["SupportPlane", "estimate_support_plane"]
 
@@ -44,9 +44,10 @@ def estimate_support_plane(
     """Fit the plane the object stands on, or None when the surroundings show no such plane.
 
     Depth pixels in the mask's box, grown by ``margin`` times its size on each side, minus a
-    dilated mask, within twice the object's extent of it, are fitted by Open3D's RANSAC
-    ``segment_plane``. The plane is kept only when it holds ``min_inlier_ratio`` of those
-    points, the object lies on its camera side and the object's lowest points touch it.
+    dilated mask, within twice the object's extent of it, are fitted by RANSAC
+    (:func:`~priorpose.geometry.plane.fit_plane_ransac`, with its own generator). The plane
+    is kept only when it holds ``min_inlier_ratio`` of those points, the object lies on its
+    camera side and the object's lowest points touch it.
 
     Args:
         frame: the RGB-D frame.
@@ -55,7 +56,8 @@ def estimate_support_plane(
         margin: how far around the mask's box to look, as a fraction of the box size.
         max_points: subsample the surroundings to at most this many points.
         min_inlier_ratio: the smallest accepted fraction of plane inliers.
-        seed: seed of the subsampling (Open3D's RANSAC uses ``o3d.utility.random.seed``).
+        seed: seed of the subsampling and the RANSAC draws (the plane is a function of the
+            frame, the mask and the seed; no process-wide generator).
     """
     ys, xs = np.nonzero(mask)
     if ys.size == 0 or len(object_points) < 3:
@@ -80,15 +82,14 @@ def estimate_support_plane(
     around = around[np.linalg.norm(around - centre, axis=1) < 2.0 * extent + 0.02]
     if len(around) < 50:
         return None
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(around))
     threshold = max(0.003, 0.005 * float(centre[2]))  # depth noise grows with distance
-    model, inliers = cloud.segment_plane(threshold, 3, 300)
-    ratio = len(inliers) / len(around)
-    normal, offset = np.asarray(model[:3], dtype=np.float64), float(model[3])
-    norm = float(np.linalg.norm(normal))
-    if ratio < min_inlier_ratio or not norm > 0:
+    fit = fit_plane_ransac(around, threshold, 300, rng)
+    if fit is None:
         return None
-    normal, offset = normal / norm, offset / norm
+    ratio = float(fit.inliers.mean())
+    if ratio < min_inlier_ratio:
+        return None
+    normal, offset = fit.normal, fit.offset
     if offset < 0:  # orient towards the camera (the origin)
         normal, offset = -normal, -offset
     plane = SupportPlane(normal, offset, ratio)

@@ -12,6 +12,7 @@ from priorpose.backends.base import Segmenter
 from priorpose.core.detection import Detection
 from priorpose.core.frame import RGBDFrame
 from priorpose.errors import InvalidInputError
+from priorpose.geometry.plane import fit_plane_ransac
 from priorpose.plugin.registry import BuildContext
 
 __all__ = ["TabletopSegmenter"]
@@ -19,7 +20,7 @@ __all__ = ["TabletopSegmenter"]
 
 @dataclass
 class TabletopSegmenter(Segmenter):
-    """Open3D RANSAC plane removal followed by DBSCAN clustering.
+    """RANSAC plane removal followed by Open3D DBSCAN clustering.
 
     The largest plane of the depth (the table) is found by RANSAC; points more than
     ``min_height`` (m) above it on the camera's side and less than ``max_height`` are clustered
@@ -63,12 +64,11 @@ class TabletopSegmenter(Segmenter):
         if vs.size < 100:
             return []
         pts = frame.intrinsics.backproject(us, vs, frame.depth[vs, us])
-        o3d.utility.random.seed(self.seed)
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[::4]))
-        plane, inliers = pcd.segment_plane(self.plane_threshold, 3, 300)
-        if len(inliers) < 0.05 * len(pcd.points):
+        fit = fit_plane_ransac(pts[::4], self.plane_threshold, 300,
+                               np.random.default_rng(self.seed))
+        if fit is None or fit.inliers.mean() < 0.05:
             return []
-        n, d = np.asarray(plane[:3]), float(plane[3])
+        n, d = fit.normal, fit.offset
         if d < 0:  # orient the normal towards the camera (origin on the positive side)
             n, d = -n, -d
         height = pts @ n + d

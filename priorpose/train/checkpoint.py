@@ -44,6 +44,8 @@ __all__ = [
     "load_state_dict_into",
     "save_training_checkpoint",
     "find_last_checkpoint",
+    "checkpoint_candidates",
+    "set_aside_corrupt",
     "load_training_state",
     "export_inference",
 ]
@@ -341,6 +343,29 @@ def find_last_checkpoint(run_dir: str | Path) -> Path | None:
         pass
     ckpts = _complete_checkpoints(ckpt_root)
     return ckpts[-1][1] if ckpts else None
+
+
+def checkpoint_candidates(run_dir: str | Path) -> list[Path]:
+    """A run's complete checkpoint folders to resume from, best first: the one ``last.json``
+    names (when complete), then the others from the newest step down."""
+    ckpt_root = Path(run_dir) / "checkpoints"
+    if not ckpt_root.is_dir():
+        return []
+    found = [d for _, d in reversed(_complete_checkpoints(ckpt_root))]
+    last = find_last_checkpoint(run_dir)
+    return [last, *[d for d in found if d != last]] if last is not None else found
+
+
+def set_aside_corrupt(ckpt_dir: str | Path) -> Path:
+    """Rename a corrupt checkpoint folder to ``step_NNNNNN.corrupt[.k]`` (kept, never deleted,
+    and no longer a resume candidate or in the way of a new checkpoint of that step)."""
+    src = Path(ckpt_dir)
+    dst = src.with_name(src.name + ".corrupt")
+    k = 1
+    while dst.exists():
+        dst, k = src.with_name(f"{src.name}.corrupt.{k}"), k + 1
+    os.replace(src, dst)
+    return dst
 
 
 def load_training_state(ckpt_dir: str | Path) -> dict[str, Any]:

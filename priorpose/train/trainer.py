@@ -32,13 +32,15 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
-from priorpose.errors import ConfigError
+from priorpose.errors import CheckpointError, ConfigError
 from priorpose.train.checkpoint import (
+    checkpoint_candidates,
     find_last_checkpoint,
     load_checkpoint,
     load_state_dict_into,
     load_training_state,
     save_training_checkpoint,
+    set_aside_corrupt,
 )
 from priorpose.train.config import RunConfig, TrainConfig
 from priorpose.train.distributed import DistInfo, SeededShardSampler, mix_seed
@@ -259,15 +261,35 @@ class Trainer:
             )
 
     def resume(self) -> bool:
-        """Load the run folder's last checkpoint, if any. Returns whether one was loaded."""
-        ckpt = find_last_checkpoint(self.run_dir)
-        if ckpt is None:
+        """Load the run folder's last valid checkpoint, if any. Returns whether one was loaded.
+
+        A checkpoint whose files fail their SHA-256 or cannot be read (a disk error, a copy
+        cut short) is renamed ``step_NNNNNN.corrupt`` with a warning and the previous one is
+        used; :class:`~priorpose.errors.CheckpointError` when every checkpoint is corrupt.
+        """
+        candidates = checkpoint_candidates(self.run_dir)
+        if not candidates:
             return False
-        weights, stored = load_checkpoint(ckpt)
+        bad: list[str] = []
+        for ckpt in candidates:
+            try:
+                weights, stored = load_checkpoint(ckpt)
+                state = load_training_state(ckpt)
+            except CheckpointError as e:
+                bad.append(f"{ckpt.name}: {e}")
+                continue
+            break
+        else:
+            raise CheckpointError(f"cannot resume {self.run_dir}: every checkpoint is corrupt "
+                                  f"({'; '.join(bad)})")
         self._check_resumable(stored)
+        if bad and self.dist.is_main:
+            for c in candidates[:len(bad)]:
+                moved = set_aside_corrupt(c)
+                warnings.warn(f"checkpoint {c} is corrupt, kept as {moved.name}; resuming from "
+                              f"{ckpt.name} instead", stacklevel=2)
         load_state_dict_into(self.model, {k: v.to(self.device) for k, v in weights.items()},
                              source=str(ckpt))
-        state = load_training_state(ckpt)
         if int(state.get("world_size", 1)) != self.dist.world_size:
             warnings.warn(
                 f"resuming a run made with {state.get('world_size')} processes on "

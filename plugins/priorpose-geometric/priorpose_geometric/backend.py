@@ -102,7 +102,8 @@ class GeometricBackend(Backend):
         priors: category -> prior (the ``BuildContext.priors``; the batch's priors are used
             when a batch brings them).
         config: the parameters.
-        seed: seeds the point subsampling and Open3D's RANSAC.
+        seed: seeds the point subsampling and the support plane's RANSAC (per object: an
+            object's result never depends on the others, or on other threads).
     """
 
     name = "geometric"
@@ -115,9 +116,6 @@ class GeometricBackend(Backend):
 
     def estimate(self, batch: ObservationBatch) -> list[ObjectPose]:
         """One pose per object of the batch (objects are independent: a plain loop)."""
-        import open3d as o3d
-
-        o3d.utility.random.seed(self.seed)
         poses = []
         for i in range(len(batch)):
             category = batch.categories[i]
