@@ -20,6 +20,7 @@ __all__ = [
     "PluginError",
     "DatasetError",
     "UnsafePickleError",
+    "FrameSourceError",
 ]
 
 
@@ -74,3 +75,8 @@ class DatasetError(PriorPoseError):
 
 class UnsafePickleError(DatasetError):
     """A pickle file holds objects other than numpy arrays and builtin containers."""
+
+
+class FrameSourceError(InvalidInputError):
+    """A frame source (a folder of colour/depth images, a sensor recording) is missing, empty,
+    unpaired or unreadable."""

@@ -1,4 +1,5 @@
-"""``priorpose predict``: estimate poses on image files, write JSON and an overlay PNG."""
+"""``priorpose predict``: estimate poses on image files, write JSON and an overlay PNG; or on
+every frame of a folder of images or a RealSense recording (``--frames``), writing JSON lines."""
 
 from __future__ import annotations
 
@@ -8,11 +9,25 @@ from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("predict", help="estimate poses on an RGB-D frame from files")
-    p.add_argument("--color", required=True, help="colour image (PNG/JPEG)")
-    p.add_argument("--depth", required=True, help="depth PNG (uint16, --depth-scale units per m)")
-    p.add_argument("--intrinsics", required=True,
-                   help="JSON with fx, fy, cx, cy, width, height; or 'camera25' / 'real275'")
+    p = sub.add_parser("predict", help="estimate poses on an RGB-D frame from files, or on "
+                                          "every frame of a folder or RealSense recording")
+    p.add_argument("--color", default=None, help="colour image (PNG/JPEG)")
+    p.add_argument("--depth", default=None,
+                   help="depth PNG (uint16, --depth-scale units per m)")
+    p.add_argument("--frames", default=None, metavar="DIR|FILE.bag",
+                   help="instead of --color/--depth: every frame of a folder (color/ + depth/, "
+                        "or NAME_color.png + NAME_depth.png) or a RealSense .bag/.db3 "
+                        "recording; writes OUT/frames.jsonl, one JSON line per frame "
+                        "(docs/streams.md); the exit code is 1 when a frame failed")
+    p.add_argument("--intrinsics", default=None,
+                   help="JSON with fx, fy, cx, cy, width, height (or Open3D's "
+                        "PinholeCameraIntrinsic JSON); or 'camera25' / 'real275'. With "
+                        "--frames DIR: default DIR/intrinsics.json; a recording has its own")
+    p.add_argument("--fps", type=float, default=30.0,
+                   help="with --frames DIR: frame rate of the timestamps when the file names "
+                        "are not times in seconds (default 30)")
+    p.add_argument("--limit", type=int, default=None,
+                   help="with --frames: estimate only the first N frames")
     p.add_argument("--masks", default=None,
                    help="label PNG: each value other than 0 and 255 is one instance (ascending "
                         "ids); a binary 0/255 mask is one instance; omit to run the configured "
@@ -30,6 +45,54 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from priorpose.errors import InvalidInputError
+
+    if args.frames is not None:
+        if args.color or args.depth or args.masks or args.categories:
+            raise InvalidInputError("--frames estimates every frame of a folder or recording "
+                                    "with the configured segmenter: do not also pass --color, "
+                                    "--depth, --masks or --categories")
+        return _run_frames(args)
+    if not (args.color and args.depth and args.intrinsics):
+        raise InvalidInputError("predict needs --color, --depth and --intrinsics (one frame), "
+                                "or --frames DIR|FILE.bag (a sequence)")
+    return _run_one(args)
+
+
+def _run_frames(args: argparse.Namespace) -> int:
+    import json
+    import sys
+
+    from priorpose import PoseEstimator
+    from priorpose.estimator.stream import predict_frames
+    from priorpose.sources import open_frames
+
+    source = open_frames(args.frames, args.intrinsics, depth_scale=args.depth_scale,
+                         fps=args.fps)
+    overrides = {k: v for k, v in (("checkpoint", args.checkpoint), ("device", args.device)) if v}
+    est = PoseEstimator.from_config(args.config, **overrides)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "frames.jsonl"
+    n = failed = 0
+    with open(path, "w") as f:
+        for rec in predict_frames(est, source, limit=args.limit):
+            f.write(json.dumps(rec) + "\n")
+            f.flush()
+            n += 1
+            if rec["ok"]:
+                ok = sum(o["status"] == "ok" for o in rec["objects"])
+                print(f"[{rec['frame']}] t={rec['timestamp_s']:.3f} s  {len(rec['objects'])} "
+                      f"objects, {ok} ok  {rec['timings_ms']['total']:.0f} ms")
+            else:
+                failed += 1
+                print(f"[{rec['frame']}] failed: {rec['error']['type']}: "
+                      f"{rec['error']['message']}", file=sys.stderr)
+    print(f"wrote {path}: {n} frames, {failed} failed")
+    return 1 if failed else 0
+
+
+def _run_one(args: argparse.Namespace) -> int:
     import numpy as np
     from PIL import Image
 
@@ -38,9 +101,7 @@ def run(args: argparse.Namespace) -> int:
     from priorpose.errors import InvalidInputError
     from priorpose.viz import draw_poses
 
-    presets = {"camera25": CameraIntrinsics.camera25, "real275": CameraIntrinsics.real275}
-    K = presets[args.intrinsics]() if args.intrinsics in presets else \
-        CameraIntrinsics.load(args.intrinsics)
+    K = CameraIntrinsics.from_spec(args.intrinsics)
     frame = RGBDFrame.from_files(args.color, args.depth, K, depth_scale=args.depth_scale)
     detections = None
     if args.masks:

@@ -86,8 +86,36 @@ class CameraIntrinsics:
         return cls(591.0125, 590.16775, 322.525, 244.11084, 640, 480)
 
     @classmethod
+    def from_spec(cls, spec: CameraIntrinsics | str | Path) -> CameraIntrinsics:
+        """Intrinsics from a value, a preset name (``"camera25"``, ``"real275"``) or a JSON
+        file (:meth:`load`)."""
+        if isinstance(spec, CameraIntrinsics):
+            return spec
+        presets = {"camera25": cls.camera25, "real275": cls.real275}
+        if isinstance(spec, str) and spec in presets:
+            return presets[spec]()
+        if not isinstance(spec, (str, Path)):
+            raise InvalidInputError(f"intrinsics must be CameraIntrinsics, a preset name "
+                                    f"{sorted(presets)} or a JSON file, got {type(spec).__name__}")
+        if not Path(spec).exists():
+            raise InvalidInputError(f"intrinsics {str(spec)!r} is neither a preset "
+                                    f"{sorted(presets)} nor an existing JSON file")
+        return cls.load(spec)
+
+    @classmethod
     def load(cls, path: str | Path) -> CameraIntrinsics:
-        """Read a JSON file with keys fx, fy, cx, cy, width, height (or K, width, height)."""
+        """Read an intrinsics JSON file in one of three layouts.
+
+        - priorpose's own (what :meth:`save` writes): ``fx, fy, cx, cy, width, height``;
+        - ``K`` (the 3x3 matrix as nested rows), ``width``, ``height``;
+        - Open3D's ``PinholeCameraIntrinsic`` (``o3d.io.write_pinhole_camera_intrinsic``):
+          ``width``, ``height`` and ``intrinsic_matrix``, the 3x3 matrix as 9 numbers in
+          column-major order (``[fx, 0, 0, 0, fy, 0, cx, cy, 1]``).
+
+        Raises:
+            InvalidInputError: the file is missing, not JSON, or in none of the layouts
+                (the message names the file and the keys it lacks).
+        """
         try:
             d = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as e:
@@ -99,9 +127,17 @@ class CameraIntrinsics:
             if "K" in d and "width" in d and "height" in d:
                 return cls.from_matrix(np.asarray(d["K"], dtype=np.float64), d["width"],
                                        d["height"])
+            if "intrinsic_matrix" in d and "width" in d and "height" in d:
+                m = np.asarray(d["intrinsic_matrix"], dtype=np.float64).reshape(-1)
+                if m.size != 9:
+                    raise InvalidInputError(f"intrinsic_matrix (Open3D layout) must hold 9 "
+                                            f"numbers in column-major order, got {m.size}")
+                return cls.from_matrix(m.reshape(3, 3, order="F"), d["width"], d["height"])
             missing = {"fx", "fy", "cx", "cy", "width", "height"} - set(d)
             if missing:
-                raise InvalidInputError(f"lacks keys {sorted(missing)} (or K, width, height)")
+                raise InvalidInputError(
+                    f"lacks keys {sorted(missing)} (or K, width, height; or Open3D's "
+                    "intrinsic_matrix, width, height)")
             return cls(d["fx"], d["fy"], d["cx"], d["cy"], d["width"], d["height"])
         except (InvalidInputError, ValueError, TypeError) as e:
             raise InvalidInputError(f"intrinsics file {path}: {e}") from None

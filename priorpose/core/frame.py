@@ -134,8 +134,8 @@ class RGBDFrame:
 
         Raises:
             InvalidInputError: a file is missing or unreadable (named), the colour file is a
-                single-channel 16-bit image (colour and depth swapped?), or the depth file is
-                8-bit (it cannot hold millimetres).
+                single-channel 16-bit image (colour and depth swapped?), the depth file is
+                8-bit (it cannot hold millimetres), or the two images differ in size.
         """
         from priorpose.core.images import as_rgb, read_image
 
@@ -156,6 +156,11 @@ class RGBDFrame:
                 f"depth image {depth_path} is 8-bit: it cannot hold depth in millimetres "
                 "(at most 255 mm). Save depth as a 16-bit PNG (mm) or a float TIFF (m); an "
                 "8-bit file is usually a visualisation of depth, not depth")
+        if color.shape[:2] != depth.shape[:2]:
+            raise InvalidInputError(
+                f"colour image {color_path} is {color.shape[1]}x{color.shape[0]} but depth "
+                f"image {depth_path} is {depth.shape[1]}x{depth.shape[0]}: the depth must be "
+                "registered (aligned) to the colour camera, pixel for pixel")
         if depth_scale is None:
             depth_scale = 1.0 if np.issubdtype(depth.dtype, np.floating) else 1000.0
         return cls.from_arrays(color, depth, intrinsics, depth_scale=depth_scale)

@@ -1,0 +1,146 @@
+"""Running an estimator over a frame source, one JSON-ready record per frame.
+
+:func:`predict_frames` is what ``priorpose predict --frames`` writes as JSON lines. A frame
+that cannot be read, segmented or estimated gets a record with ``"ok": false`` and the error,
+and the run goes on with the next frame.
+
+Record of one frame (keys in this order)::
+
+    frame            index in the source (0, 1, ...)
+    timestamp_s      seconds; timestamp_source says from what ("name", "fps", "device")
+    files            what the frame was read from (colour and depth file, or recording:stream#n)
+    ok               false when the frame failed as a whole (then "error" says why)
+    error            null, or {"type": exception class, "message": ...}
+    intrinsics       {fx, fy, cx, cy, width, height} of the frame's camera (px)
+    model            :func:`model_identity` of the estimator
+    objects          one per detection, in detection order: detection (its index in the
+                     frame), mask_pixels, box_xyxy (px, inclusive), detection_score, then
+                     ObjectPose.to_dict(): category, status, message, score, rotation (3x3,
+                     NOCS to camera), translation_m, size_m, extras (backend_ms, ...)
+    timings_ms       read, segment, predict, total (wall time of this frame)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from priorpose.core.detection import Detection
+from priorpose.estimator.estimator import PoseEstimator
+from priorpose.sources.base import FrameSource, TimedFrame
+
+__all__ = ["model_identity", "predict_frames"]
+
+
+def _weights_file(path: Path) -> Path | None:
+    """The weights file a checkpoint path names (a file, a checkpoint or a run folder)."""
+    from priorpose.train.checkpoint import WEIGHTS, find_last_checkpoint
+
+    if path.is_file():
+        return path
+    if (path / WEIGHTS).is_file():
+        return path / WEIGHTS
+    last = find_last_checkpoint(path) if path.is_dir() else None
+    return None if last is None else last / WEIGHTS
+
+
+def model_identity(estimator: PoseEstimator) -> dict[str, Any]:
+    """What produced the poses: ``{"name", "backend", "config", "checkpoint",
+    "checkpoint_sha256", "refiner", "segmenter", "classifier", "priorpose_version"}``.
+
+    ``name`` is the checkpoint's file stem (its run folder's name for a generic
+    ``model.safetensors``), or the backend's name when there is no checkpoint (training-free
+    backends); ``checkpoint_sha256`` (the version of the weights) is read from the file's
+    ``.sha256`` sidecar, or computed.
+    """
+    from priorpose import __version__
+
+    cfg = estimator.config
+    weights = _weights_file(Path(cfg.checkpoint).resolve()) if cfg.checkpoint else None
+    sha = None
+    name = cfg.backend.name
+    if weights is not None:
+        side = weights.with_name(weights.name + ".sha256")
+        if side.is_file():
+            sha = side.read_text().split()[0]
+        else:
+            from priorpose.train.checkpoint import sha256_file
+
+            sha = sha256_file(weights)
+        name = weights.stem
+        if name == "model":  # RUN/checkpoints/step_N/model.safetensors or RUN/model.safetensors
+            run = weights.parent.parent.parent if weights.parent.name.startswith("step_") \
+                else weights.parent
+            name = run.name
+    return {
+        "name": name,
+        "backend": cfg.backend.name,
+        "config": cfg.source or None,
+        "checkpoint": str(weights) if weights is not None else cfg.checkpoint,
+        "checkpoint_sha256": sha,
+        "refiner": cfg.refine.name if cfg.refine is not None else None,
+        "segmenter": cfg.segmenter.name if cfg.segmenter is not None else None,
+        "classifier": cfg.classifier.name if cfg.classifier is not None else None,
+        "priorpose_version": __version__,
+    }
+
+
+def _object(k: int, det: Detection, pose: Any) -> dict[str, Any]:
+    return {"detection": k, "mask_pixels": int(det.mask.sum()),
+            "box_xyxy": [float(v) for v in det.bbox()], "detection_score": float(det.score),
+            **pose.to_dict()}
+
+
+def predict_frames(estimator: PoseEstimator, source: FrameSource, limit: int | None = None
+                   ) -> Iterator[dict[str, Any]]:
+    """Estimate every frame of ``source``; yield one record per frame (module docstring).
+
+    Detections come from the estimator's segmenter (and its classifier for their categories);
+    an estimator without a segmenter fails every frame with a message saying so.
+
+    Args:
+        estimator: the estimator.
+        source: the frames.
+        limit: stop after this many frames (None: all).
+    """
+    model = model_identity(estimator)
+    it = iter(source)
+    n = 0
+    while limit is None or n < limit:
+        t0 = time.perf_counter()
+        try:
+            item: TimedFrame = next(it)
+        except StopIteration:
+            return
+        n += 1
+        t_read = time.perf_counter()
+        rec: dict[str, Any] = {
+            "frame": item.index, "timestamp_s": item.timestamp,
+            "timestamp_source": item.timestamp_source, "files": list(item.files),
+            "ok": True, "error": None, "intrinsics": asdict(source.intrinsics),
+            "model": model, "objects": [],
+        }
+        timings = {"read": 1e3 * (t_read - t0), "segment": 0.0, "predict": 0.0}
+        try:
+            frame = item.require()
+            rec["intrinsics"] = asdict(frame.intrinsics)
+            if estimator.segmenter is None:
+                from priorpose.errors import ConfigError
+
+                raise ConfigError("the estimator config has no segmenter, so frames of a "
+                                  "stream have no detections: set `segmenter: tabletop`")
+            detections = estimator.segmenter.segment(frame)
+            t_seg = time.perf_counter()
+            timings["segment"] = 1e3 * (t_seg - t_read)
+            poses = estimator.predict(frame, detections)
+            timings["predict"] = 1e3 * (time.perf_counter() - t_seg)
+            rec["objects"] = [_object(k, d, p) for k, (d, p) in enumerate(zip(detections, poses))]
+        except Exception as e:  # one bad frame must not end the stream
+            rec["ok"] = False
+            rec["error"] = {"type": type(e).__name__, "message": str(e)}
+        timings["total"] = 1e3 * (time.perf_counter() - t0)
+        rec["timings_ms"] = timings
+        yield rec
