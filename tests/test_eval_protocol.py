@@ -131,3 +131,21 @@ def test_size_error_of_a_scaled_prediction():
     pred = srt(BASE_R, BASE_T, 0.22)  # 10 % larger than the GT's scale 0.2
     res = evaluate([record("a", [(CAMERA, GT)], [(CAMERA, pred, 0.9)])])
     assert res.objects[0].size_error_rel == pytest.approx(0.1)
+
+
+def test_a_class_table_of_other_categories():
+    # two own categories: "flask" symmetric-free, "can" (a NOCS name) keeps its y symmetry
+    table = ("flask", "can")
+    gt = [(1, GT), (2, srt(BASE_R, BASE_T + [0.4, 0, 0], 0.2))]
+    pred = [(1, GT, 0.9), (2, srt(BASE_R @ rot("y", 40), BASE_T + [0.4, 0, 0], 0.2), 0.8)]
+    res = evaluate([record("a", gt, pred)], categories=table, **SMALL)
+    assert res.categories == table and set(res.per_class()) == {"flask", "can", "mean"}
+    assert res.iou_ap.shape[0] == 3 and res.n_gt == {"flask": 1, "can": 1}
+    assert res.pose_map(5, 2, "can") == 1.0  # 40 deg about y is free for a can
+    rotated = [(1, srt(BASE_R @ rot("y", 40), BASE_T, 0.2), 0.9), pred[1]]
+    assert evaluate([record("a", gt, rotated)], categories=table, **SMALL).pose_map(
+        5, 2, "flask") == 0.0
+    with pytest.raises(InvalidInputError, match="Valid"):
+        res.iou_map(0.5, "mug")
+    with pytest.raises(InvalidInputError, match="unique"):
+        evaluate([], categories=("a", "a"))

@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``priorpose eval``; prints the table, writes the report if ``--out``."""
     from priorpose.eval import evaluate, format_table, read_results, write_report, write_results
     from priorpose.eval.difficulty import parse_bins
+    from priorpose.eval.results_io import results_categories
 
     timings: dict = {}
     binnings = [parse_bins(spec) for spec in (getattr(args, "bins", None) or [])]
@@ -89,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--bins needs --data (the per-object attributes come from the "
                               "dataset's masks, poses and models), not --results")
         records = read_results(args.results)
+        categories = results_categories(args.results)
     else:
         if args.config is None:
             raise ConfigError("--data needs --config CFG (and usually --checkpoint C)")
@@ -99,21 +101,23 @@ def run(args: argparse.Namespace) -> int:
                            mask_perturb=args.mask_perturb, attribute_names=names,
                            overrides=parse_overrides(args.overrides),
                            detections=args.detections)
-        records, attributes = run_.records, run_.attributes
+        records, attributes, categories = run_.records, run_.attributes, run_.categories
         timings = {"ms_per_object": run_.ms_per_object, "objects": run_.objects}
         if args.out is not None:
-            write_results(records, Path(args.out) / "results")
+            write_results(records, Path(args.out) / "results", categories)
     if args.limit is not None and args.results is not None:
         records = records[: args.limit]
-    result = evaluate(records, iou=args.iou)
-    companion = evaluate(records, iou="exact" if args.iou == "official" else "official")
+    result = evaluate(records, iou=args.iou, categories=categories)
+    companion = evaluate(records, iou="exact" if args.iou == "official" else "official",
+                         categories=categories)
     print(format_table(result))
     print()
     print(format_table(companion))
     if timings:
         print(f"{timings['ms_per_object']:.1f} ms per object (predict wall time, "
               f"{timings['objects']} objects)")
-    bins_json = _print_bins(records, binnings, attributes, args.iou) if binnings else None
+    bins_json = (_print_bins(records, binnings, attributes, args.iou, categories)
+                 if binnings else None)
     if args.out is not None:
         paths = write_report(result, args.out, companion, timings)
         names = [p.name for p in paths.values()]
@@ -127,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_bins(records: list, binnings: list, attributes: dict | None, iou: str) -> list:
+def _print_bins(records: list, binnings: list, attributes: dict | None, iou: str,
+                categories: Sequence[str]) -> list:
     """Print one table per binning; returns their JSON (``bins.json``)."""
     from priorpose.eval.difficulty import bins_dict, count_unbinned, evaluate_bins, format_bins_table
 
@@ -135,7 +140,8 @@ def _print_bins(records: list, binnings: list, attributes: dict | None, iou: str
     out = []
     for binning in binnings:
         values = attributes[binning.name]
-        results = evaluate_bins(records, values, binning, attributes["pred_gt_index"], iou=iou)
+        results = evaluate_bins(records, values, binning, attributes["pred_gt_index"], iou=iou,
+                                categories=categories)
         n_out = count_unbinned(values, binning)
         print()
         print(format_bins_table(binning, results, n_out))

@@ -12,8 +12,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     b.add_argument("--meshes", nargs="+", required=True, help="mesh files and/or folders")
     b.add_argument("--category", required=True)
     b.add_argument("--points", type=int, default=1024, help="prior points")
-    b.add_argument("--up", default="y", choices=("y", "-y", "z", "-z", "x", "-x"),
-                   help="the meshes' up axis (becomes +y)")
+    b.add_argument("--up", default="y", metavar="AXIS",
+                   help="the meshes' up axis, one of +y (default), -y, +z, -z, +x, -x (becomes "
+                        "the canonical +y); the same as for `priorpose synth --meshes`")
     b.add_argument("--iterations", type=int, default=300, help="Adam steps")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--out", required=True, help="output .npz")

@@ -53,7 +53,9 @@ def _run_train(args: argparse.Namespace) -> int:
 
 def _add_classifier(sub) -> None:
     p = sub.add_parser("train-classifier", help="train the learned category classifier",
-                       description="Train the category classifier on NOCS-format data.")
+                       description="Train the category classifier on NOCS-format data. It "
+                       "learns the categories of the data's class table (the NOCS ones, or "
+                       "those of a categories.json, e.g. from `priorpose synth --meshes`).")
     p.add_argument("--data", action="append", required=True,
                    help="NOCS-format training folder (repeatable)")
     p.add_argument("--val", action="append", default=[], help="validation folder (repeatable)")
@@ -63,16 +65,24 @@ def _add_classifier(sub) -> None:
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--priors", default=None,
+                   help="folder of the categories' priors (.npz, `priorpose prior build`); "
+                        "default: the shipped NOCS priors")
     p.set_defaults(func=_run_classifier)
 
 
 def _run_classifier(args: argparse.Namespace) -> int:
     from priorpose.classify.model import ClassifierConfig
     from priorpose.classify.train import evaluate_classifier, load_classifier, train_classifier
+    from priorpose.core.prior import CategoryPrior
+    from priorpose.data.nocs_format import dataset_categories, list_frames
     from priorpose.data.samples import ObjectSampleDataset
 
-    cfg = ClassifierConfig()
-    kw = dict(categories=cfg.categories, n_points=cfg.n_points, crop_size=cfg.crop_size)
+    categories = dataset_categories([r for d in args.data for r in list_frames(d)])
+    cfg = ClassifierConfig(categories=categories)
+    priors = CategoryPrior.load_all(args.priors) if args.priors else None
+    kw = dict(priors=priors, categories=cfg.categories, n_points=cfg.n_points,
+              crop_size=cfg.crop_size)
     train = ObjectSampleDataset(args.data, **kw)
     path = train_classifier(train, args.out, cfg, steps=args.steps, batch_size=args.batch_size,
                             lr=args.lr, seed=args.seed, device=args.device)

@@ -2,7 +2,10 @@
 
 Frame ``i`` of a split is rendered from the scene seed :func:`frame_seed` ``(seed, split, i)``
 and written by :func:`priorpose.data.nocs_format.write_frame` to
-``OUT/{split}/{i // 10:05d}/{i % 10:04d}_*`` (ten frames per folder, as CAMERA25). A frame is
+``OUT/{split}/{i // 10:05d}/{i % 10:04d}_*`` (ten frames per folder, as CAMERA25). With
+``meshes`` (a :class:`~priorpose.synth.UserMeshSet`) the category objects are the user's
+meshes instead of procedural ones, the distractors stay procedural, and the split's class
+table (``categories.json``) is the meshes' categories. A frame is
 finished when its ``_label.pkl`` exists (written last, by rename), so an interrupted run
 resumes where it stopped. ``OUT/{split}/manifest.json`` records the recipe and the counts.
 """
@@ -15,7 +18,7 @@ import os
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,6 +27,9 @@ from priorpose.core.prior import NOCS_CATEGORIES
 from priorpose.data import safe_pickle
 from priorpose.data.nocs_format import write_frame
 from priorpose.errors import DatasetError, InvalidInputError
+
+if TYPE_CHECKING:
+    from priorpose.synth.meshes.user import UserMeshSet
 
 __all__ = ["GENERATOR_VERSION", "GenerationConfig", "frame_seed", "frame_prefix", "generate"]
 
@@ -57,9 +63,11 @@ class GenerationConfig:
         intrinsics: the camera (CAMERA25 by default).
         n_objects: inclusive range of category objects per scene.
         n_distractors: inclusive range of distractors per scene.
-        categories: categories to draw from.
+        categories: categories to draw from; with ``meshes``, the meshes' categories.
         noise: the depth noise: True or ``"default"`` (:class:`priorpose.synth.DepthNoise`),
             False or ``"none"`` (exact depth), ``"heavy"`` (:meth:`DepthNoise.heavy`).
+        meshes: the user's meshes by category (:class:`~priorpose.synth.UserMeshSet`) that
+            stand for the category objects; None: procedural NOCS-category objects.
     """
 
     split: str
@@ -70,11 +78,25 @@ class GenerationConfig:
     n_distractors: tuple[int, int] = (0, 2)
     categories: tuple[str, ...] = NOCS_CATEGORIES
     noise: bool | str = True
+    meshes: UserMeshSet | None = None
 
     def __post_init__(self) -> None:
         if self.noise not in (True, False, "default", "none", "heavy"):
             raise InvalidInputError(f"noise {self.noise!r} is not valid. "
                                     "Valid: [True, False, 'default', 'none', 'heavy']")
+        if self.meshes is not None:
+            if tuple(self.categories) == NOCS_CATEGORIES:
+                object.__setattr__(self, "categories", self.meshes.categories)
+            elif tuple(self.categories) != self.meshes.categories:
+                raise InvalidInputError(
+                    f"categories {list(self.categories)} differ from the meshes' categories "
+                    f"{list(self.meshes.categories)}; leave categories unset with meshes")
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        """The class table of the frames (class id ``k + 1`` is entry ``k``): the meshes'
+        categories, or the NOCS categories for procedural objects."""
+        return self.meshes.categories if self.meshes is not None else NOCS_CATEGORIES
 
     def depth_noise(self):
         """The :class:`~priorpose.synth.DepthNoise` of this recipe (None: exact depth)."""
@@ -89,6 +111,7 @@ class GenerationConfig:
         d["intrinsics"] = asdict(self.intrinsics)
         d["n_objects"], d["n_distractors"] = list(self.n_objects), list(self.n_distractors)
         d["categories"] = list(self.categories)
+        d["meshes"] = self.meshes.recipe() if self.meshes is not None else None
         return d
 
 
@@ -97,10 +120,15 @@ def _render_one(args: tuple[GenerationConfig, str, int]) -> int:
 
     cfg, split_dir, index = args
     s = frame_seed(cfg.seed, cfg.split, index)
-    scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
-                         n_distractors=cfg.n_distractors, categories=cfg.categories)
+    if cfg.meshes is not None:
+        scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
+                             user_meshes=cfg.meshes.instances(),
+                             n_distractors=cfg.n_distractors)
+    else:
+        scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
+                             n_distractors=cfg.n_distractors, categories=cfg.categories)
     rendered = render_scene(scene, cfg.depth_noise(), nthreads=1)
-    write_frame(split_dir, frame_prefix(index), rendered)
+    write_frame(split_dir, frame_prefix(index), rendered, cfg.class_names)
     return index
 
 
@@ -108,7 +136,7 @@ def _label_path(split_dir: Path, index: int) -> Path:
     return split_dir / f"{frame_prefix(index)}_label.pkl"
 
 
-def _count(split_dir: Path, frames: int) -> dict[str, Any]:
+def _count(split_dir: Path, frames: int, class_names: tuple[str, ...]) -> dict[str, Any]:
     cats: Counter[str] = Counter()
     n_done = n_inst = n_dis = 0
     for i in range(frames):
@@ -118,11 +146,11 @@ def _count(split_dir: Path, frames: int) -> dict[str, Any]:
         n_done += 1
         ids = np.asarray(safe_pickle.load(lp)["class_ids"]).reshape(-1)
         n_inst += len(ids)
-        cats.update(NOCS_CATEGORIES[int(c) - 1] for c in ids)
+        cats.update(class_names[int(c) - 1] for c in ids)
         meta = lp.with_name(lp.name.replace("_label.pkl", "_meta.txt")).read_text().split("\n")
         n_dis += sum(1 for m in meta if len(m.split()) >= 2 and m.split()[1] == "0")
     return {"frames_complete": n_done, "instances": n_inst, "distractors": n_dis,
-            "per_category": {c: cats.get(c, 0) for c in NOCS_CATEGORIES}}
+            "per_category": {c: cats.get(c, 0) for c in class_names}}
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -184,6 +212,6 @@ def generate(
                     bar.update()
     finally:
         bar.close()
-    manifest.update(_count(split_dir, config.frames))
+    manifest.update(_count(split_dir, config.frames, config.class_names))
     _write_json(man_path, manifest)
     return manifest

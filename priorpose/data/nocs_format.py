@@ -21,6 +21,11 @@ Per frame:
   instance_ids, model_list`` and, for test sets, ``size`` (NOCS-unit extents), ``poses`` (sRT),
   ``handle_visibility``.
 
+Class ids: 1..6 are the NOCS categories (:data:`~priorpose.core.NOCS_CATEGORIES` order), unless
+a ``categories.json`` (``{"categories": [name, ...]}``, class id ``k + 1`` is ``name[k]``) lies
+next to or above the frames: the class table of a dataset of other categories (``priorpose
+synth --meshes`` writes one). :attr:`FrameRef.categories` is the table a frame uses.
+
 Convention: ``p_cam = scale * R @ p_nocs + t`` with ``scale`` the label's NOCS-to-metre factor;
 metric size ``= scale * size_nocs``. For synthetic data ``scale = ||size||`` exactly; for the
 real models (box diagonal about, not exactly, 1) the two differ by under a percent.
@@ -67,7 +72,14 @@ __all__ = [
     "decode_depth",
     "decode_nocs_map",
     "encode_nocs_map",
+    "CATEGORIES_FILE",
+    "read_categories",
+    "write_categories",
+    "dataset_categories",
 ]
+
+#: The class table file of a dataset whose categories are not the NOCS ones.
+CATEGORIES_FILE = "categories.json"
 
 _BACKGROUND = 255
 _SUFFIXES = ("color.png", "depth.png", "mask.png", "coord.png", "meta.txt")
@@ -85,6 +97,8 @@ class FrameRef:
         depth_path: the depth image to read (``camera_full_depths`` composed depth for CAMERA
             when present, else ``_depth.png``).
         results_path: a precomputed segmentation result pickle, if one was found.
+        categories: the class table: class id ``k + 1`` is ``categories[k]`` (the NOCS
+            categories unless a ``categories.json`` says otherwise).
     """
 
     prefix: Path
@@ -92,6 +106,7 @@ class FrameRef:
     intrinsics: CameraIntrinsics
     depth_path: Path
     results_path: Path | None = None
+    categories: tuple[str, ...] = NOCS_CATEGORIES
 
     @property
     def name(self) -> str:
@@ -110,7 +125,8 @@ class NocsObject:
 
     Attributes:
         instance_id: the value of the instance in ``instance_mask``.
-        class_id: NOCS class id (1..6), 0 for a distractor.
+        class_id: class id (1..K) in the frame's class table (:attr:`FrameRef.categories`),
+            0 for a distractor.
         category: category name, None for a distractor.
         rotation: ``(3, 3)`` NOCS to camera.
         translation: ``(3,)`` m, camera frame.
@@ -308,6 +324,82 @@ def _guess_intrinsics(frame_dir: Path, root: Path) -> CameraIntrinsics | None:
     return None
 
 
+def read_categories(path: str | Path) -> tuple[str, ...]:
+    """The class table in a ``categories.json`` file (class id ``k + 1`` is entry ``k``).
+
+    Raises:
+        DatasetError: the file is unreadable or not ``{"categories": [unique names]}``.
+    """
+    import json
+
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DatasetError(f"cannot read the class table {path}: {e}") from None
+    cats = d.get("categories") if isinstance(d, dict) else None
+    if (not isinstance(cats, list) or not cats or not all(isinstance(c, str) for c in cats)
+            or len(set(cats)) != len(cats)):
+        raise DatasetError(f"{path} must hold {{\"categories\": [name, ...]}} with unique "
+                           f"names (class id k + 1 = name k), got {d!r}")
+    try:
+        return _checked_categories(cats)
+    except DatasetError as e:
+        raise DatasetError(f"{path}: {e}") from None
+
+
+def _checked_categories(categories) -> tuple[str, ...]:
+    cats = tuple(categories)
+    bad = [c for c in cats if not c or c != c.strip() or any(ch.isspace() for ch in c)]
+    if bad or not cats or len(set(cats)) != len(cats) or "distractor" in cats:
+        raise DatasetError(f"category names must be unique, non-empty, without spaces and not "
+                           f"'distractor'; got {list(cats)}")
+    if len(cats) > 254:
+        raise DatasetError(f"at most 254 categories fit the class ids, got {len(cats)}")
+    return cats
+
+
+def write_categories(out_dir: str | Path, categories) -> Path | None:
+    """Write ``out_dir/categories.json`` for a class table other than the NOCS one (whose
+    datasets need none); returns its path, or None for the NOCS table."""
+    import json
+
+    cats = _checked_categories(categories)
+    if cats == NOCS_CATEGORIES:
+        return None
+    path = Path(out_dir) / CATEGORIES_FILE
+    if path.is_file() and read_categories(path) == cats:
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic(path, lambda tmp: Path(tmp).write_text(json.dumps({"categories": list(cats)},
+                                                              indent=2) + "\n"))
+    return path
+
+
+def _guess_categories(frame_dir: Path, root: Path) -> tuple[str, ...]:
+    d = frame_dir
+    for _ in range(6):
+        f = d / CATEGORIES_FILE
+        if f.is_file():
+            return read_categories(f)
+        if d == root.parent or d.parent == d:
+            break
+        d = d.parent
+    return NOCS_CATEGORIES
+
+
+def dataset_categories(refs: Iterable[FrameRef]) -> tuple[str, ...]:
+    """The one class table of ``refs`` (NOCS for none).
+
+    Raises:
+        DatasetError: the frames use different class tables.
+    """
+    tables = {r.categories for r in refs}
+    if len(tables) > 1:
+        raise DatasetError(f"the frames use different class tables: {sorted(tables)}; "
+                           "evaluate or train on one dataset (one categories.json) at a time")
+    return next(iter(tables), NOCS_CATEGORIES)
+
+
 def _find_up(start: Path, name: str, levels: int = 5) -> Path | None:
     d = start
     for _ in range(levels):
@@ -376,6 +468,7 @@ def list_frames(
     results = _results_index(Path(results_dir) if results_dir is not None else None)
     refs: list[FrameRef] = []
     cam_cache: dict[Path, CameraIntrinsics | None] = {}
+    cat_cache: dict[Path, tuple[str, ...]] = {}
     for color in sorted(root.rglob("*_color.png")):
         if "camera_full_depths" in color.parts:
             continue
@@ -400,8 +493,11 @@ def list_frames(
         depth = (_composed_depth(prefix) if prefer_composed_depth else None) or prefix.parent / (
             f"{prefix.name}_depth.png"
         )
+        if color.parent not in cat_cache:
+            cat_cache[color.parent] = _guess_categories(color.parent, root)
         refs.append(FrameRef(prefix, sub, cam, depth,
-                             results.get(f"{prefix.parent.name}_{prefix.name}")))
+                             results.get(f"{prefix.parent.name}_{prefix.name}"),
+                             cat_cache[color.parent]))
     return refs
 
 
@@ -465,7 +561,8 @@ def _read_label(path: Path) -> dict[str, Any]:
     return label
 
 
-def _read_detections(path: Path, shape: tuple[int, int]) -> list[Detection]:
+def _read_detections(path: Path, shape: tuple[int, int],
+                     categories: tuple[str, ...] = NOCS_CATEGORIES) -> list[Detection]:
     r = safe_pickle.load(path)
     if not isinstance(r, dict):
         raise DatasetError(f"{path}: expected a dict of segmentation results")
@@ -489,7 +586,7 @@ def _read_detections(path: Path, shape: tuple[int, int]) -> list[Detection]:
     dets = []
     for i in range(n):
         c = int(cls[i])
-        cat = NOCS_CATEGORIES[c - 1] if 1 <= c <= len(NOCS_CATEGORIES) else None
+        cat = categories[c - 1] if 1 <= c <= len(categories) else None
         dets.append(Detection(masks[..., i].astype(bool), cat, float(np.clip(scores[i], 0, 1))))
     return dets
 
@@ -576,11 +673,12 @@ def read_frame(
             objects.append(NocsObject(inst_id, 0, None, None, None, None, None, True, model_id,
                                       True, pose_source="none"))
             continue
-        if not 1 <= cls_id <= len(NOCS_CATEGORIES):
+        if not 1 <= cls_id <= len(ref.categories):
             raise DatasetError(
-                f"{ref.path('meta.txt')}: class id {cls_id} is not in 0..{len(NOCS_CATEGORIES)}"
+                f"{ref.path('meta.txt')}: class id {cls_id} is not in 0..{len(ref.categories)} "
+                f"(the class table {list(ref.categories)})"
             )
-        cat = NOCS_CATEGORIES[cls_id - 1]
+        cat = ref.categories[cls_id - 1]
         pts = _model_points(ref.prefix, ref.subset, model_id) if with_models else None
         R = t = s = size = bbox = None
         handle, source = True, "none"
@@ -608,7 +706,8 @@ def read_frame(
                 size, source = s * ext, "coord_fit"
         objects.append(NocsObject(inst_id, cls_id, cat, R, t, s, size, handle, model_id, False,
                                   pts, bbox, source))
-    dets = _read_detections(ref.results_path, (H, W)) if ref.results_path is not None else None
+    dets = (_read_detections(ref.results_path, (H, W), ref.categories)
+            if ref.results_path is not None else None)
     return NocsFrame(ref, frame, mask, nocs_map, objects, dets)
 
 
@@ -686,7 +785,8 @@ def _save_png(path: Path, arr: np.ndarray) -> None:
     _atomic(path, lambda tmp: Image.fromarray(arr).save(tmp, format="PNG", compress_level=1))
 
 
-def write_frame(out_dir: str | Path, prefix: str, rendered: Any) -> Path:
+def write_frame(out_dir: str | Path, prefix: str, rendered: Any,
+                categories: Iterable[str] = NOCS_CATEGORIES) -> Path:
     """Write a rendered frame in the NOCS layout; returns the label path (written last).
 
     ``rendered`` is a :class:`priorpose.synth.render.RenderedScene` (or anything with its
@@ -696,7 +796,14 @@ def write_frame(out_dir: str | Path, prefix: str, rendered: Any) -> Path:
     (objects with at least one visible pixel), plus ``out_dir/intrinsics.json`` and each
     model's points as ``out_dir/obj_models/points/{model_id}.npy``. Every file goes to a
     temporary name first; the label file is renamed last and marks the frame as complete.
+
+    ``categories`` is the class table (class id ``k + 1`` is ``categories[k]``); one other
+    than the NOCS categories goes to ``out_dir/categories.json``.
+
+    Raises:
+        DatasetError: an object's category is not in ``categories``.
     """
+    categories = tuple(categories)
     out_dir = Path(out_dir)
     base = out_dir / prefix
     base.parent.mkdir(parents=True, exist_ok=True)
@@ -709,6 +816,12 @@ def write_frame(out_dir: str | Path, prefix: str, rendered: Any) -> Path:
     cam_file = out_dir / "intrinsics.json"
     if not cam_file.is_file():
         _atomic(cam_file, lambda tmp: frame.intrinsics.save(tmp))
+    write_categories(out_dir, categories)
+    unknown = sorted({o.category for o in rendered.objects
+                      if not o.is_distractor and o.category not in categories})
+    if unknown:
+        raise DatasetError(f"objects of categories {unknown} are not in the class table "
+                           f"{list(categories)}")
     mask = np.asarray(rendered.instance_mask, dtype=np.uint8)
     _save_png(p("color.png"), np.ascontiguousarray(frame.color, dtype=np.uint8))
     d = np.nan_to_num(np.asarray(frame.depth, dtype=np.float64), nan=0.0)
@@ -721,7 +834,7 @@ def write_frame(out_dir: str | Path, prefix: str, rendered: Any) -> Path:
     meta_lines, rows = [], []
     present = set(np.unique(mask).tolist())
     for o in rendered.objects:
-        cls_id = 0 if o.is_distractor else NOCS_CATEGORIES.index(o.category) + 1
+        cls_id = 0 if o.is_distractor else categories.index(o.category) + 1
         meta_lines.append(f"{int(o.instance_id)} {cls_id} {o.model_id}")
         if o.is_distractor:
             continue

@@ -398,7 +398,7 @@ class BinResult:
         Unlike :meth:`EvalResult.headline`, whose official mean counts a class without GT as
         AP 0, so that a bin without, say, mugs would be pulled down by a sixth.
         """
-        present = [c for c in NOCS_CATEGORIES if self.result.n_gt.get(c, 0) > 0]
+        present = [c for c in self.result.categories if self.result.n_gt.get(c, 0) > 0]
         rows = [self.result.headline(c) for c in present]
         out: dict[str, float | None] = {}
         for name in self.result.headline():
@@ -410,14 +410,17 @@ class BinResult:
 def evaluate_bins(
     records: Sequence[EvalRecord], values: Sequence[np.ndarray], binning: Binning,
     pred_gt_index: Sequence[np.ndarray] | None = None, iou: str = "official",
+    categories: Sequence[str] = NOCS_CATEGORIES,
 ) -> list[BinResult]:
-    """:func:`split_records` then :func:`priorpose.eval.evaluate` of each bin."""
+    """:func:`split_records` then :func:`priorpose.eval.evaluate` of each bin (class ids in
+    the class table ``categories``)."""
     out = []
     for b, recs in enumerate(split_records(records, values, binning, pred_gt_index)):
         n_gt = sum(len(r.gt_class_ids) for r in recs)
         n_pred = sum(len(r.pred_class_ids) for r in recs)
         out.append(BinResult(binning.labels[b], binning.edges[b], binning.edges[b + 1], n_gt,
-                             n_pred, evaluate(recs, iou=iou)))  # type: ignore[arg-type]
+                             n_pred, evaluate(recs, iou=iou,  # type: ignore[arg-type]
+                                                     categories=categories)))
     return out
 
 

@@ -86,11 +86,13 @@ class EvalResult:
         iou_thresholds: ``(T,)``.
         degree_thresholds: ``(D,)``, the given ones plus 360 (as officially appended).
         shift_thresholds: ``(S,)`` cm, the given ones plus 100.
-        iou_ap: ``(7, T)`` AP in [0, 1]; rows follow ``NOCS_CATEGORIES``, row 6 is the mean.
-        pose_ap: ``(7, D, S)``.
+        iou_ap: ``(C + 1, T)`` AP in [0, 1]; rows follow ``categories``, the last row is
+            the mean (C = 6 for the NOCS categories).
+        pose_ap: ``(C + 1, D, S)``.
         n_gt, n_pred: per category, over the dataset.
         objects: per-object rows.
         warnings: messages about degenerate classes (e.g. no GT).
+        categories: the class table: class id ``k + 1`` is ``categories[k]``.
     """
 
     iou_variant: str
@@ -103,15 +105,16 @@ class EvalResult:
     n_pred: dict[str, int]
     objects: list[ObjectResult] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    categories: tuple[str, ...] = NOCS_CATEGORIES
 
     def _row(self, category: str | None) -> int:
         if category is None or category == "mean":
-            return len(NOCS_CATEGORIES)
-        if category not in NOCS_CATEGORIES:
+            return len(self.categories)
+        if category not in self.categories:
             raise InvalidInputError(
-                f"category {category!r} is not valid. Valid: {list(NOCS_CATEGORIES) + ['mean']}"
+                f"category {category!r} is not valid. Valid: {list(self.categories) + ['mean']}"
             )
-        return NOCS_CATEGORIES.index(category)
+        return self.categories.index(category)
 
     @staticmethod
     def _index(values: Sequence[float], v: float, what: str) -> int:
@@ -146,8 +149,8 @@ class EvalResult:
         return {name: self._metric(name, category) for name in HEADLINE_METRICS}
 
     def per_class(self) -> dict[str, dict[str, float | None]]:
-        """``{category or "mean": headline}`` for the six classes and their mean."""
-        return {c: self.headline(c) for c in (*NOCS_CATEGORIES, "mean")}
+        """``{category or "mean": headline}`` for the classes and their mean."""
+        return {c: self.headline(c) for c in (*self.categories, "mean")}
 
 
 def _class_iou_matrix(
@@ -171,6 +174,7 @@ def evaluate(
     degree_thresholds: Sequence[float] = DEFAULT_DEGREE_THRESHOLDS,
     shift_thresholds: Sequence[float] = DEFAULT_SHIFT_THRESHOLDS,
     iou_pose_threshold: float = 0.1,
+    categories: Sequence[str] = NOCS_CATEGORIES,
 ) -> EvalResult:
     """Score a dataset of per-image records with the NOCS protocol.
 
@@ -183,7 +187,13 @@ def evaluate(
         shift_thresholds: translation thresholds (cm); 100 is appended.
         iou_pose_threshold: pose errors are computed only for predictions and GTs matched at
             this IoU (0.1 in every published evaluation).
+        categories: the class table of the records' class ids (id ``k + 1`` is
+            ``categories[k]``); the NOCS categories by default. Symmetry follows the names
+            (bottle, bowl, can about y; a mug whose handle is hidden), as for NOCS.
     """
+    categories = tuple(categories)
+    if not categories or len(set(categories)) != len(categories):
+        raise InvalidInputError(f"categories must be unique names, got {list(categories)}")
     if iou not in IOU_VARIANTS:
         raise InvalidInputError(f"iou variant {iou!r} is not valid. Valid: {list(IOU_VARIANTS)}")
     iou_t = list(iou_thresholds)
@@ -194,7 +204,7 @@ def evaluate(
     t_pose = iou_t.index(iou_pose_threshold)
     deg_t = [*degree_thresholds, 360]
     cm_t = [*shift_thresholds, 100]
-    n_cls = len(NOCS_CATEGORIES)
+    n_cls = len(categories)
     iou_pm: list[list[np.ndarray]] = [[] for _ in range(n_cls)]
     iou_sc: list[list[np.ndarray]] = [[] for _ in range(n_cls)]
     iou_gm: list[list[np.ndarray]] = [[] for _ in range(n_cls)]
@@ -206,7 +216,7 @@ def evaluate(
     for rec in records:
         if len(rec.gt_class_ids) == 0 and len(rec.pred_class_ids) == 0:
             continue
-        for c, name in enumerate(NOCS_CATEGORIES):
+        for c, name in enumerate(categories):
             cls_id = c + 1
             gi = np.nonzero(rec.gt_class_ids == cls_id)[0]
             pi = np.nonzero(rec.pred_class_ids == cls_id)[0]
@@ -256,7 +266,7 @@ def evaluate(
     n_gt: dict[str, int] = {}
     n_pred: dict[str, int] = {}
     notes: list[str] = []
-    for c, name in enumerate(NOCS_CATEGORIES):
+    for c, name in enumerate(categories):
         pm = np.concatenate([np.zeros((len(iou_t), 0)), *iou_pm[c]], axis=-1)
         sc = np.concatenate([np.zeros((len(iou_t), 0)), *iou_sc[c]], axis=-1)
         gm = np.concatenate([np.zeros((len(iou_t), 0)), *iou_gm[c]], axis=-1)
@@ -282,4 +292,4 @@ def evaluate(
     iou_ap[-1] = np.mean(iou_ap[:-1], axis=0)
     pose_ap[-1] = np.mean(pose_ap[:-1], axis=0)
     return EvalResult(iou, tuple(iou_t), tuple(deg_t), tuple(cm_t), iou_ap, pose_ap, n_gt, n_pred,
-                      objects, notes)
+                      objects, notes, categories)

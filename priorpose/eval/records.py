@@ -1,7 +1,9 @@
 """Per-image evaluation records: ground truth and predictions of one image, NOCS style.
 
-Convention: class ids are 1..6 in :data:`priorpose.core.NOCS_CATEGORIES` order (0 would be
-background and is never evaluated); ``sRT`` ``(K, 4, 4)`` map NOCS coordinates to the camera
+Convention: class ids are 1..K in the order of a class table, by default
+:data:`priorpose.core.NOCS_CATEGORIES` (ids 1..6; a dataset of other categories has its own,
+:attr:`priorpose.data.nocs_format.FrameRef.categories`); 0 would be background and is never
+evaluated; ``sRT`` ``(K, 4, 4)`` map NOCS coordinates to the camera
 frame (metres) with the scale folded in (NOCS ``RTs``); ``scales`` ``(K, 3)`` are the box
 extents in NOCS units, so that box corners are ``+-scales / 2`` mapped by ``sRT``.
 """
@@ -21,13 +23,13 @@ __all__ = ["EvalRecord", "category_id", "poses_to_arrays"]
 _BOTTOM_ROW = np.array([0, 0, 0, 1])
 
 
-def category_id(category: str) -> int:
-    """NOCS class id (1..6) of a category name."""
-    if category not in NOCS_CATEGORIES:
+def category_id(category: str, categories: Sequence[str] = NOCS_CATEGORIES) -> int:
+    """Class id (1..K) of a category name in the class table ``categories``."""
+    if category not in categories:
         raise InvalidInputError(
-            f"category {category!r} is not a NOCS category. Valid: {list(NOCS_CATEGORIES)}"
+            f"category {category!r} is not in the class table. Valid: {list(categories)}"
         )
-    return NOCS_CATEGORIES.index(category) + 1
+    return list(categories).index(category) + 1
 
 
 def _float_array(x: object, shape: tuple[int, ...], name: str, image_id: str) -> np.ndarray:
@@ -113,16 +115,18 @@ class EvalRecord:
         gt: Sequence[ObjectPose],
         pred: Sequence[ObjectPose],
         gt_handle_visible: Sequence[bool] | None = None,
+        categories: Sequence[str] = NOCS_CATEGORIES,
     ) -> EvalRecord:
         """Build a record from priorpose poses (metric ``size``; extents = size / ||size||).
 
         Failed predictions (``status != ok``) are kept, as the peers keep theirs, with their
         identity pose and zero size, so they count as false positives; failures without a
-        NOCS category (e.g. ``"unknown"``) cannot be scored and are dropped.
+        category of the class table ``categories`` (e.g. ``"unknown"``) cannot be scored and
+        are dropped.
         """
-        pred = [p for p in pred if p.ok or p.category in NOCS_CATEGORIES]
-        g_ids, g_sRT, g_ext, _ = poses_to_arrays(gt)
-        p_ids, p_sRT, p_ext, p_scores = poses_to_arrays(pred)
+        pred = [p for p in pred if p.ok or p.category in categories]
+        g_ids, g_sRT, g_ext, _ = poses_to_arrays(gt, categories)
+        p_ids, p_sRT, p_ext, p_scores = poses_to_arrays(pred, categories)
         hv = np.ones(len(gt), dtype=np.int32) if gt_handle_visible is None else np.asarray(
             gt_handle_visible, dtype=np.int32
         )
@@ -130,10 +134,11 @@ class EvalRecord:
 
 
 def poses_to_arrays(
-    poses: Sequence[ObjectPose],
+    poses: Sequence[ObjectPose], categories: Sequence[str] = NOCS_CATEGORIES,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(class_ids (K,), sRT (K, 4, 4), NOCS extents (K, 3), scores (K,))`` of poses."""
-    ids = np.array([category_id(p.category) for p in poses], dtype=np.int32)
+    """``(class_ids (K,), sRT (K, 4, 4), NOCS extents (K, 3), scores (K,))`` of poses, the
+    class ids in the class table ``categories``."""
+    ids = np.array([category_id(p.category, categories) for p in poses], dtype=np.int32)
     sRT = np.array([p.sRT for p in poses], dtype=np.float64).reshape(-1, 4, 4)
     ext = np.array(
         [p.size / p.scale if p.scale > 0 else np.zeros(3) for p in poses], dtype=np.float64

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 
-from priorpose.core import NOCS_CATEGORIES
 from priorpose.eval.protocol import HEADLINE_METRICS, EvalResult
 
 __all__ = ["format_table", "metrics_dict", "write_report", "plot_curves", "write_objects_csv"]
@@ -21,7 +20,7 @@ def _num(x: float | None) -> float | None:
 
 def metrics_dict(result: EvalResult) -> dict:
     """JSON-ready metrics: headline mAP (%), per-class table, counts and full AP curves (%)."""
-    rows = list(NOCS_CATEGORIES) + ["mean"]
+    rows = list(result.categories) + ["mean"]
     return {
         "iou_variant": result.iou_variant,
         "mAP": {k: _num(v) for k, v in result.headline().items()},
@@ -48,12 +47,13 @@ def format_table(result: EvalResult) -> str:
     """A fixed-width table of the headline metrics (mAP %) per class and their mean."""
     label = "official (NOCS quirk)" if result.iou_variant == "official" else "exact AABB"
     names = list(HEADLINE_METRICS)
-    head = f"{'class':<8}" + "".join(f"{n:>10}" for n in names) + f"{'n_gt':>7}"
+    w = max(8, *(len(c) + 1 for c in result.categories))
+    head = f"{'class':<{w}}" + "".join(f"{n:>10}" for n in names) + f"{'n_gt':>7}"
     lines = [f"NOCS mAP (%), 3D IoU: {label}", head, "-" * len(head)]
     for cat, metrics in result.per_class().items():
         cells = "".join("       n/a" if v is None else f"{v:>10.1f}" for v in metrics.values())
         n = sum(result.n_gt.values()) if cat == "mean" else result.n_gt[cat]
-        lines.append(f"{cat:<8}{cells}{n:>7}")
+        lines.append(f"{cat:<{w}}{cells}{n:>7}")
     lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines)
 
@@ -66,7 +66,7 @@ def plot_curves(result: EvalResult, path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = list(NOCS_CATEGORIES) + ["mean"]
+    rows = list(result.categories) + ["mean"]
     fig, axes = plt.subplots(1, 3, figsize=(12, 4))
     deg, cm = np.array(result.degree_thresholds[:-1]), np.array(result.shift_thresholds[:-1])
     panels = [

@@ -6,6 +6,10 @@ Format (the peers' ``results_*.pkl``): a dict with ``gt_class_ids (K,)``, ``gt_R
 ``pred_bboxes`` (2D, unused by the metrics). A file may also hold a list of such dicts.
 Pickles are read with :func:`priorpose.data.safe_pickle.load`, which refuses any global other
 than numpy arrays/dtypes/scalars and builtin containers (:class:`UnsafePickleError`).
+
+Class ids are NOCS's (1..6) unless the results folder holds a ``categories.json``, the class
+table of a dataset of other categories (:mod:`priorpose.data.nocs_format`), which
+:func:`write_results` writes for such a dataset and :func:`results_categories` reads.
 """
 
 from __future__ import annotations
@@ -21,7 +25,8 @@ from priorpose.data.safe_pickle import load as safe_load
 from priorpose.errors import DatasetError, InvalidInputError
 from priorpose.eval.records import EvalRecord
 
-__all__ = ["REQUIRED_KEYS", "record_from_dict", "record_to_dict", "read_results", "write_results"]
+__all__ = ["REQUIRED_KEYS", "record_from_dict", "record_to_dict", "read_results", "write_results",
+           "results_categories"]
 
 REQUIRED_KEYS: tuple[str, ...] = (
     "gt_class_ids", "gt_RTs", "gt_scales", "pred_class_ids", "pred_RTs", "pred_scales",
@@ -96,9 +101,27 @@ def read_results(path: str | Path) -> list[EvalRecord]:
     return records
 
 
-def write_results(records: Iterable[EvalRecord], out_dir: str | Path) -> list[Path]:
-    """Write one ``results_<image_id>.pkl`` per record (``/`` in ids becomes ``_``)."""
+def results_categories(path: str | Path) -> tuple[str, ...]:
+    """The class table of a results file or folder: its folder's ``categories.json``, else
+    the NOCS categories."""
+    from priorpose.core.prior import NOCS_CATEGORIES
+    from priorpose.data.nocs_format import CATEGORIES_FILE, read_categories
+
+    p = Path(path)
+    table = (p if p.is_dir() else p.parent) / CATEGORIES_FILE
+    return read_categories(table) if table.is_file() else NOCS_CATEGORIES
+
+
+def write_results(records: Iterable[EvalRecord], out_dir: str | Path,
+                  categories: Iterable[str] | None = None) -> list[Path]:
+    """Write one ``results_<image_id>.pkl`` per record (``/`` in ids becomes ``_``), and the
+    class table ``categories`` as ``categories.json`` when it is not the NOCS one."""
+    from priorpose.data.nocs_format import write_categories
+
     out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if categories is not None:
+        write_categories(out, categories)
     paths = []
     for rec in records:
         p = out / f"results_{rec.image_id.replace('/', '_')}.pkl"

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from priorpose.core.prior import NOCS_CATEGORIES
 from priorpose.errors import ConfigError, DatasetError
 from priorpose.eval.records import EvalRecord
 
@@ -30,6 +31,8 @@ class DatasetRun:
 
     Attributes:
         records: one :class:`EvalRecord` per frame, in dataset order.
+        categories: the dataset's class table, which the records' class ids index (id
+            ``k + 1`` is ``categories[k]``): pass it to :func:`~priorpose.eval.evaluate`.
         ms_per_object: wall time of ``predict`` per object (ms).
         objects: objects estimated.
         attributes: when attribute names were asked for: per name, one ``(K,)`` array per
@@ -42,6 +45,7 @@ class DatasetRun:
     ms_per_object: float
     objects: int
     attributes: dict[str, list[np.ndarray]] | None = None
+    categories: tuple[str, ...] = NOCS_CATEGORIES
 
 
 def mask_perturbation(spec: str | None) -> Callable[[np.ndarray], np.ndarray]:
@@ -96,8 +100,8 @@ def run_dataset(
     """
     from tqdm import tqdm
 
-    from priorpose.core import NOCS_CATEGORIES, Detection
-    from priorpose.data.nocs_format import list_frames, read_frame
+    from priorpose.core import Detection
+    from priorpose.data.nocs_format import dataset_categories, list_frames, read_frame
     from priorpose.estimator import PoseEstimator
 
     if detections is not None and (mask_perturb is not None or attribute_names):
@@ -121,12 +125,13 @@ def run_dataset(
         raise ConfigError(f"--data {data} has no frames in split {split!r}; {hint}")
     if limit is not None:
         refs = refs[:limit]
+    categories = dataset_categories(refs)
     records = []
     predict_s, n_objects = 0.0, 0
     for i, ref in enumerate(tqdm(refs, desc="eval", unit="frame", disable=not progress)):
         nf = read_frame(ref)
         objs = [o for o in nf.objects if not getattr(o, "is_distractor", False)
-                and o.category in NOCS_CATEGORIES and o.has_pose
+                and o.category in categories and o.has_pose
                 and np.any(nf.instance_mask == o.instance_id)]
         if detections is None:
             dets = [Detection(perturb(nf.instance_mask == o.instance_id), o.category, 1.0)
@@ -141,22 +146,24 @@ def run_dataset(
         preds = estimator.predict(nf.frame, dets) if dets else []
         predict_s += time.perf_counter() - t0
         n_objects += len(dets)
-        pred = EvalRecord.from_poses(str(getattr(ref, "name", i)), [], preds)
+        pred = EvalRecord.from_poses(str(getattr(ref, "name", i)), [], preds,
+                                     categories=categories)
         if attributes is not None:
             for name, values in object_attributes(nf, objs, attribute_names).items():
                 attributes[name].append(values)
             # the predictions from_poses keeps, in order (its filter): one per GT mask
-            kept = [k for k, p in enumerate(preds) if p.ok or p.category in NOCS_CATEGORIES]
+            kept = [k for k, p in enumerate(preds) if p.ok or p.category in categories]
             if len(preds) != len(objs) or len(kept) != len(pred.pred_class_ids):
                 raise RuntimeError(f"{pred.image_id}: {len(preds)} predictions for "
                                    f"{len(objs)} GT masks; expected one per mask, in order")
             attributes["pred_gt_index"].append(np.array(kept, dtype=np.int64))
         records.append(EvalRecord(
             pred.image_id,
-            np.array([NOCS_CATEGORIES.index(o.category) + 1 for o in objs], dtype=np.int32),
+            np.array([categories.index(o.category) + 1 for o in objs], dtype=np.int32),
             np.stack([_gt_sRT(o) for o in objs]) if objs else np.zeros((0, 4, 4)),
             np.array([np.asarray(o.size) / o.scale for o in objs]).reshape(-1, 3),
             np.array([int(bool(o.handle_visible)) for o in objs], dtype=np.int32),
             pred.pred_class_ids, pred.pred_sRT, pred.pred_scales, pred.pred_scores,
         ))
-    return DatasetRun(records, 1000 * predict_s / max(n_objects, 1), n_objects, attributes)
+    return DatasetRun(records, 1000 * predict_s / max(n_objects, 1), n_objects, attributes,
+                      categories)

@@ -30,10 +30,7 @@ __all__ = [
     "build_prior",
     "build_default_priors",
     "gaussian_prior",
-    "MESH_SUFFIXES",
 ]
-
-MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 
 
 def chamfer_distance(a: np.ndarray | torch.Tensor, b: np.ndarray | torch.Tensor) -> float:
@@ -112,22 +109,6 @@ def mean_shape(
     return x.detach().numpy().astype(np.float32)
 
 
-def _mesh_paths(meshes: str | Path | Sequence[str | Path]) -> list[Path]:
-    items = [meshes] if isinstance(meshes, (str, Path)) else list(meshes)
-    out: list[Path] = []
-    for m in items:
-        p = Path(m)
-        if p.is_dir():
-            out += sorted(q for q in p.rglob("*") if q.suffix.lower() in MESH_SUFFIXES)
-        elif p.is_file():
-            out.append(p)
-        else:
-            raise InvalidInputError(f"mesh path {p} does not exist")
-    if not out:
-        raise InvalidInputError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) in {items}")
-    return out
-
-
 def build_prior(
     meshes: str | Path | Sequence[Any],
     category: str,
@@ -144,17 +125,19 @@ def build_prior(
             canonical (objects with a ``mesh`` attribute, e.g. from ``generate_instance``).
         category: the category; its symmetry is :func:`default_symmetry`'s.
         n_points: prior points.
-        up: the mesh files' up axis (``y, -y, z, -z, x, -x``), turned to +y.
+        up: the mesh files' up axis (``y``/``+y``, ``-y``, ``z``, ``-z``, ``x``, ``-x``),
+            turned to +y.
         instance_points: surface samples per instance.
         iterations: Adam steps of :func:`mean_shape`.
         seed: sampling and initialization seed.
     """
     from priorpose.synth import load_user_mesh, sample_surface
+    from priorpose.synth.meshes.user import find_mesh_files
 
     if isinstance(meshes, (str, Path)) or (
         isinstance(meshes, Sequence) and meshes and isinstance(meshes[0], (str, Path))
     ):
-        insts = [load_user_mesh(p, category, declared_up=up) for p in _mesh_paths(meshes)]
+        insts = [load_user_mesh(p, category, declared_up=up) for p in find_mesh_files(meshes)]
         source = f"{len(insts)} mesh files (up={up})"
     else:
         insts = list(meshes)

@@ -7,6 +7,7 @@ mask, NOCS map and ground-truth poses; see ``docs/synthetic.md``.
 from priorpose.synth.meshes import (
     CATEGORIES,
     SynthInstance,
+    UserMeshSet,
     generate_instance,
     load_user_mesh,
     sample_surface,
@@ -25,6 +26,7 @@ __all__ = [
     "SynthInstance",
     "generate_instance",
     "load_user_mesh",
+    "UserMeshSet",
     "sample_surface",
     "DepthNoise",
     "GroundTruthObject",

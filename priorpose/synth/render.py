@@ -41,7 +41,9 @@ class GroundTruthObject:
         rotation: ``(3, 3)`` NOCS to camera. translation: ``(3,)`` m, camera frame.
         scale: ``||size||`` (m). size: ``(3,)`` metric tight-box extents (m).
         handle_visible: mugs: whether the handle is visible in this view (see
-            :data:`HANDLE_VISIBLE_FRACTION`); False for other categories.
+            :data:`HANDLE_VISIBLE_FRACTION`); True for a mug whose handle is not marked (a
+            user mesh: ``params`` without ``handle_x_min``), as unannotated NOCS labels; False
+            for other categories.
         model_id: the instance's id (e.g. ``"mug-000123"``).
         model_points: ``(1024, 3)`` canonical surface samples, NOCS units.
         is_distractor: True for clutter.
@@ -231,13 +233,17 @@ def render_scene(scene: Scene, noise: DepthNoise | None = None, seed: int | None
     for k, obj in enumerate(scene.objects):
         n_pix = int((mask == k + 1).sum())
         frac = 0.0
+        visible = False
         if obj.category == "mug" and "handle_x_min" in obj.instance.params:
             thr = obj.instance.params["handle_x_min"]
             vis = int(((mask == k + 1) & (nocs[..., 0] > thr)).sum())
             frac = _handle_fraction(obj, vis, intr, rays, nthreads)
+            visible = frac >= HANDLE_VISIBLE_FRACTION
+        elif obj.category == "mug" and not obj.is_distractor:
+            visible = True  # no handle marked: never scored as symmetric
         objects.append(GroundTruthObject(
             k + 1, obj.category, obj.rotation, obj.translation, obj.scale, obj.size,
-            frac >= HANDLE_VISIBLE_FRACTION, obj.model_id,
+            visible, obj.model_id,
             sample_surface(obj.instance, 1024, seed=0), obj.is_distractor, frac, n_pix))
     frame = RGBDFrame(color, noisy, intr)
     return RenderedScene(frame, mask, nocs, objects, scene, depth)

@@ -169,6 +169,10 @@ def _distractor(rng: np.random.Generator, index: int) -> SynthInstance:
 
 
 def _metric_size(rng: np.random.Generator, inst: SynthInstance) -> np.ndarray:
+    """The instance's own metric size, else one drawn from its category's range (a category
+    without one: 5-12 cm tall)."""
+    if inst.metric_size is not None:
+        return np.asarray(inst.metric_size, dtype=np.float64)
     ext = np.asarray(inst.mesh.extents, dtype=np.float64)
     if inst.category in METRIC_SIZE_RANGES:
         axis, lo, hi = METRIC_SIZE_RANGES[inst.category]
@@ -202,7 +206,9 @@ def sample_scene(
             split's disjoint range in :data:`SPLITS`, so test shapes are never trained on.
         n_objects: count or inclusive ``(min, max)`` of category objects.
         user_meshes: if given, category objects are drawn from these instances (e.g. from
-            :func:`load_user_mesh`) instead of the procedural generator.
+            :func:`load_user_mesh`) instead of the procedural generator: a category uniformly
+            among theirs, then one of its instances uniformly. Each is placed at its
+            ``metric_size`` when it has one, else at a size drawn from its category's range.
         n_distractors: count or inclusive range of distractor primitives.
         categories: the categories to draw from (procedural generation only).
 
@@ -220,10 +226,15 @@ def sample_scene(
     n_obj = _draw_range(rng, n_objects, "n_objects")
     n_dis = _draw_range(rng, n_distractors, "n_distractors")
 
+    by_category: dict[str, list[SynthInstance]] = {}
+    for inst in user_meshes or ():
+        by_category.setdefault(inst.category, []).append(inst)
+    user_categories = sorted(by_category)
     instances: list[SynthInstance] = []
     for i in range(n_obj):
         if user_meshes is not None:
-            instances.append(user_meshes[int(rng.integers(len(user_meshes)))])
+            group = by_category[user_categories[int(rng.integers(len(user_categories)))]]
+            instances.append(group[int(rng.integers(len(group)))])
         else:
             cat = str(rng.choice(list(categories)))
             instances.append(generate_instance(cat, instance_seed(split, seed, i)))

@@ -80,9 +80,17 @@ def build_datasets(data: DataConfig, model_cfg: Any, seed: int) -> tuple[Dataset
     train = ObjectSampleDataset(data.train_roots, subset=data.train_subset or None,
                                 augment=augment, **common)
     if len(train) == 0:
+        from priorpose.data.nocs_format import dataset_categories, list_frames
+
+        hint = ""
+        table = dataset_categories([r for root in data.train_roots for r in list_frames(root)])
+        if not set(table) & set(model_cfg.categories):
+            hint = (f"; the data's categories are {list(table)} and the model's "
+                    f"{list(model_cfg.categories)}: train on them with --set "
+                    f"model.categories=[{','.join(table)}] --set data.priors_dir=PRIORS")
         raise ConfigError(
             f"no training samples in {data.train_roots} (subset {data.train_subset!r}); "
-            f"skipped: {dict(train.skipped)}"
+            f"skipped: {dict(train.skipped)}{hint}"
         )
     if data.cache_folder() is not None:
         _use_sample_cache(train, data)

@@ -7,7 +7,7 @@ from priorpose.synth.meshes.instance import (
     generate_instance,
     sample_surface,
 )
-from priorpose.synth.meshes.user import load_user_mesh
+from priorpose.synth.meshes.user import UserMeshSet, load_user_mesh
 
 __all__ = [
     "BUILDERS",
@@ -16,4 +16,5 @@ __all__ = [
     "generate_instance",
     "sample_surface",
     "load_user_mesh",
+    "UserMeshSet",
 ]

@@ -52,6 +52,10 @@ class SynthInstance:
         params: the shape parameters that made it (JSON-friendly scalars); mugs also carry
             ``handle_x_min`` (NOCS units): canonical points with larger x are the handle.
         handle_direction: ``(3,)`` unit vector of the mug handle (+x), None for other categories.
+        metric_size: ``(3,)`` metric tight-box extents (m) along canonical x, y, z that scenes
+            place the instance at (a user mesh of known unit,
+            :func:`~priorpose.synth.load_user_mesh` ``unit=``); None: scenes draw its size from
+            the category's range (:data:`~priorpose.synth.scene.METRIC_SIZE_RANGES`).
     """
 
     category: str
@@ -59,6 +63,7 @@ class SynthInstance:
     instance_id: str
     params: dict[str, Any] = field(default_factory=dict)
     handle_direction: np.ndarray | None = None
+    metric_size: np.ndarray | None = None
 
     @property
     def model_id(self) -> str:
