@@ -41,7 +41,7 @@ $(STAMP): pyproject.toml plugins/priorpose-geometric/pyproject.toml
 	$(PIP) install -q --upgrade pip
 	# CPU build of torch first (plain `torch` could pull a multi-GB CUDA build).
 	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e ".[grasp,test]" -e plugins/priorpose-geometric
+	$(PIP) install -q -e ".[grasp,test,realsense]" -e plugins/priorpose-geometric
 	touch $(STAMP)
 
 clean:
