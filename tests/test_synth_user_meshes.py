@@ -103,3 +103,32 @@ def test_datasets_carry_their_class_table(meshes, tmp_path):
     (tmp_path / "n" / "categories.json").write_text('{"categories": ["a", "a"]}')
     with pytest.raises(DatasetError, match="unique"):
         list_frames(tmp_path / "n")
+
+
+@pytest.mark.parametrize("up, axes", [
+    ("+y", (0, 1, 2)), ("-y", (0, 1, 2)), ("+z", (0, 2, 1)), ("-z", (0, 2, 1)),
+    ("+x", (1, 0, 2)), ("-x", (1, 0, 2)),
+])
+def test_up_axis_convention(tmp_path, up, axes):
+    """canonical (x, y, z) = file (x, z, -y) for +z etc. (docs/training.md): extents and the
+    direction of a marker cube placed on the file's +x, +y, +z sides."""
+    box = trimesh.creation.box(extents=[1.0, 2.0, 3.0])
+    marks = []
+    for a in range(3):
+        m = trimesh.creation.box(extents=[0.1] * 3)
+        m.apply_translation(np.eye(3)[a] * ([1.0, 2.0, 3.0][a] / 2 + 0.05))
+        marks.append(m)
+    trimesh.util.concatenate([box, *marks]).export(tmp_path / "m.ply")
+    inst = load_user_mesh(tmp_path / "m.ply", "thing", up)
+    ext = np.asarray(inst.mesh.extents) / np.asarray(inst.mesh.extents).max()
+    np.testing.assert_allclose(ext, (np.array([1.1, 2.1, 3.1]) / 3.1)[list(axes)], atol=1e-6)
+    signed = {"+y": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "-y": [[1, 0, 0], [0, -1, 0], [0, 0, -1]],
+              "+z": [[1, 0, 0], [0, 0, 1], [0, -1, 0]], "-z": [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
+              "+x": [[0, -1, 0], [1, 0, 0], [0, 0, 1]], "-x": [[0, 1, 0], [-1, 0, 0], [0, 0, 1]]}
+    R = np.array(signed[up], dtype=float)  # canonical = R @ file
+    v = np.asarray(inst.mesh.vertices)
+    for a in range(3):  # the marker on the file's +a face ends up on the R @ e_a side:
+        d = R @ np.eye(3)[a]  # the farthest vertices there are the marker's small outer face,
+        top = v[v @ d > (v @ d).max() - 1e-6]  # on the other side a whole face of the box
+        bottom = v[-v @ d > (-v @ d).max() - 1e-6]
+        assert np.ptp(top, 0).sum() < 0.5 * np.ptp(bottom, 0).sum()

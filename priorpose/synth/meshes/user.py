@@ -4,10 +4,15 @@
 user's own objects, by category (what ``priorpose synth --meshes`` renders).
 
 Conventions: the NOCS canonical frame is y up, centred on the tight box, box diagonal 1
-(docs/conventions.md). A file's up axis (``up``) is turned to +y by a rotation about x or z;
-its other two axes are kept as they are, so they must already be the category's canonical x
-and z (for a mug, the handle along +x). Units (``unit``): the file's coordinates are metres,
-centimetres or millimetres; they matter only when the mesh keeps its metric size.
+(docs/conventions.md). A file's up axis (``up``) is turned to +y by a rotation about x (for
+``±z``, ``-y``) or z (for ``±x``); canonical (x, y, z) in the file's axes:
+
+    up:  +y: ( x,  y,  z)   -y: ( x, -y, -z)   +z: ( x,  z, -y)
+         -z: ( x, -z,  y)   +x: (-y,  x,  z)   -x: ( y, -x,  z)
+
+so the other two file axes must already be the category's (for a mug, the handle along
+canonical +x). Units (``unit``): the file's coordinates are metres, centimetres or
+millimetres; they matter only when the mesh keeps its metric size.
 """
 
 from __future__ import annotations
@@ -86,7 +91,6 @@ def find_mesh_files(paths: str | Path | Sequence[str | Path]) -> list[Path]:
     return out
 
 
-
 def read_triangle_mesh(path: str | Path, error: type[Exception] = InvalidInputError) -> trimesh.Trimesh:
     """The triangle mesh in ``path`` (any format trimesh reads), or ``error`` naming the file."""
     try:
@@ -96,6 +100,7 @@ def read_triangle_mesh(path: str | Path, error: type[Exception] = InvalidInputEr
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise error(f"{path} holds no triangles")
     return loaded
+
 
 def load_user_mesh(path: str | Path, category: str, declared_up: str = "y",
                    instance_id: str | None = None, unit: str | None = None) -> SynthInstance:
