@@ -60,7 +60,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_frames(args: argparse.Namespace) -> int:
-    import json
     import sys
 
     from priorpose import PoseEstimator
