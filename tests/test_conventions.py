@@ -50,3 +50,18 @@ def test_nocs_frame_matches_reference_mean_shapes():
     # mug handle: the body is symmetric about y except the handle, which sticks out along +x
     assert mug[:, 0].max() > -mug[:, 0].min() + 0.05
     assert np.abs(bottle.max(0) + bottle.min(0)).max() < 0.02  # box-centred
+
+
+def test_inference_does_not_import_the_training_loop():
+    """Loading the shipped network reads weights through ``priorpose.train.checkpoint``; the
+    trainer, DDP helpers and the training data pipeline stay unimported."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom priorpose import PoseEstimator\n"
+            "PoseEstimator.from_config('priorpose')\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('priorpose.train.', "
+            "'priorpose.cli', 'priorpose.experiments'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "['priorpose.train.checkpoint']", out

@@ -38,7 +38,7 @@ class LearnedClassifier(Classifier):
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = "cpu",
                         allowed: Sequence[str] | None = None) -> LearnedClassifier:
-        from priorpose.classify.train import load_classifier
+        from priorpose.classify.model import load_classifier
 
         return cls(load_classifier(path, device), device, allowed)
 

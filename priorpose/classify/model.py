@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -11,9 +12,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from priorpose.core.prior import NOCS_CATEGORIES
-from priorpose.errors import ConfigError, ShapeError
+from priorpose.errors import CheckpointError, ConfigError, ShapeError
 
-__all__ = ["ClassifierConfig", "CategoryClassifier", "normalize_observation"]
+__all__ = ["ClassifierConfig", "CategoryClassifier", "normalize_observation", "load_classifier"]
 
 
 @dataclass(frozen=True)
@@ -98,3 +99,24 @@ class CategoryClassifier(nn.Module):
                                 align_corners=False)
         im = self.cnn(img).mean((-2, -1))
         return self.head(torch.cat([g, im, log_r], dim=1))
+
+
+KIND = "category-classifier"  # the checkpoint header's ``kind`` of a classifier file
+
+
+def load_classifier(path: str | Path, device: str = "cpu") -> CategoryClassifier:
+    """A classifier from a file written by :func:`train_classifier` (SHA-256 verified).
+
+    Raises:
+        CheckpointError: missing/corrupt file, not a classifier checkpoint, or mismatched
+            architecture.
+    """
+    from priorpose.train.checkpoint import load_checkpoint, load_state_dict_into
+
+    state, config = load_checkpoint(path, device=device)
+    if config.get("kind") != KIND:
+        raise CheckpointError(f"{path} is not a category-classifier checkpoint "
+                              f"(kind {config.get('kind')!r})")
+    model = CategoryClassifier(ClassifierConfig.from_dict(config["classifier"])).to(device)
+    load_state_dict_into(model, state, source=str(path))
+    return model.eval()

@@ -10,15 +10,13 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset
 
-from priorpose.classify.model import CategoryClassifier, ClassifierConfig
-from priorpose.errors import CheckpointError
-from priorpose.train.checkpoint import load_checkpoint, load_state_dict_into, save_weights
+from priorpose.classify.model import KIND, CategoryClassifier, ClassifierConfig
+from priorpose.train.checkpoint import save_weights
 from priorpose.train.distributed import SeededShardSampler, mix_seed
 from priorpose.train.trainer import lr_factor
 
-__all__ = ["ClassifierReport", "train_classifier", "load_classifier", "evaluate_classifier"]
+__all__ = ["ClassifierReport", "train_classifier", "evaluate_classifier"]
 
-KIND = "category-classifier"
 
 
 @dataclass
@@ -86,22 +84,6 @@ def train_classifier(
     config = {"kind": KIND, "classifier": cfg.to_dict(), "train": {
         "steps": steps, "batch_size": batch_size, "lr": lr, "seed": seed}}
     return save_weights(out, model.state_dict(), config, step=steps)
-
-
-def load_classifier(path: str | Path, device: str = "cpu") -> CategoryClassifier:
-    """A classifier from a file written by :func:`train_classifier` (SHA-256 verified).
-
-    Raises:
-        CheckpointError: missing/corrupt file, not a classifier checkpoint, or mismatched
-            architecture.
-    """
-    state, config = load_checkpoint(path, device=device)
-    if config.get("kind") != KIND:
-        raise CheckpointError(f"{path} is not a category-classifier checkpoint "
-                              f"(kind {config.get('kind')!r})")
-    model = CategoryClassifier(ClassifierConfig.from_dict(config["classifier"])).to(device)
-    load_state_dict_into(model, state, source=str(path))
-    return model.eval()
 
 
 @torch.no_grad()

@@ -274,9 +274,31 @@ def _run_ablation(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_resampling(args: argparse.Namespace) -> int:
+    import torch
+
+    from priorpose.experiments.resampling import resampling_spread
+
+    torch.set_num_threads(args.threads)
+    results = [resampling_spread(args.data, c, split=args.split,
+                                 limit=40 if args.limit is None else args.limit,
+                                 seeds=range(args.n_seeds), progress=True)
+               for c in args.configs.split(",")]
+    rows = [{"config": r["config"], "category": cat, **g}
+            for r in results for cat, g in [("all", r["all"]), *r["per_category"].items()]]
+    print(_table(rows))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"threads": args.threads, "resampling": results}, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     import torch
 
+    if args.what == "resampling":
+        return _run_resampling(args)
     if args.what == "ablation":
         return _run_ablation(args)
     if args.what == "train":
@@ -316,7 +338,8 @@ def register(subparsers) -> None:
     """Add ``priorpose bench`` to the CLI."""
     p = subparsers.add_parser("bench", help="CPU latency / throughput / fusion benchmarks",
                               description=__doc__.split("\n\n")[0])
-    p.add_argument("what", nargs="?", choices=("model", "fusion", "all", "ablation", "train"),
+    p.add_argument("what", nargs="?", choices=("model", "fusion", "all", "ablation", "train",
+                                                    "resampling"),
                    default="all")
     p.add_argument("--presets", default="cpu-small,paper")
     p.add_argument("--tokens", default=",".join(map(str, TOKENS)))
@@ -344,4 +367,10 @@ def register(subparsers) -> None:
     a.add_argument("--limit", type=int, default=None, help="evaluate the first N test frames")
     a.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="training-config override applied to every variant (repeatable)")
+    r = p.add_argument_group("resampling")
+    r.add_argument("--configs", default="priorpose,default",
+                   help="estimator presets or files whose sensitivity to the point sample is "
+                        "measured (comma list; --data, --limit default 40, --split)")
+    r.add_argument("--split", default="val")
+    r.add_argument("--n-seeds", type=int, default=10, help="point samples per object")
     p.set_defaults(func=_run)

@@ -72,8 +72,8 @@ def _add_classifier(sub) -> None:
 
 
 def _run_classifier(args: argparse.Namespace) -> int:
-    from priorpose.classify.model import ClassifierConfig
-    from priorpose.classify.train import evaluate_classifier, load_classifier, train_classifier
+    from priorpose.classify.model import ClassifierConfig, load_classifier
+    from priorpose.classify.train import evaluate_classifier, train_classifier
     from priorpose.core.prior import CategoryPrior
     from priorpose.data.nocs_format import dataset_categories, list_frames
     from priorpose.data.samples import ObjectSampleDataset
