@@ -79,7 +79,7 @@ def run_demo(out_dir: str | Path = "outputs/demo", seed: int = 15,
     """
     from priorpose.synth import render_scene, sample_scene
     from priorpose.synth.noise import DepthNoise
-    from priorpose.viz import draw_model_points, draw_poses
+    from priorpose.viz import SHAPES_TITLE, draw_model_points, draw_poses
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -105,8 +105,11 @@ def run_demo(out_dir: str | Path = "outputs/demo", seed: int = 15,
     Image.fromarray(overlay).save(files[-1])
     models = [p.extras.get("model_points", est.priors[p.category].points if p.category in est.priors
                            else None) for p in poses]
+    sources = [f"{p.category}: {'reconstruction' if 'model_points' in p.extras else 'prior'}"
+               for p in poses]
     files.append(out / "shapes.png")
-    Image.fromarray(draw_model_points(frame.color, frame.intrinsics, poses, models)).save(files[-1])
+    Image.fromarray(draw_model_points(frame.color, frame.intrinsics, poses, models,
+                                      title=SHAPES_TITLE, labels=sources)).save(files[-1])
     files.append(out / "color.png")
     Image.fromarray(frame.color).save(files[-1])
 

@@ -37,12 +37,29 @@ def test_predict_from_files(tmp_path, capsys):
                "--intrinsics", str(tmp_path / "K.json"), "--masks", str(tmp_path / "m.png"),
                "--categories", cats, "--out", str(tmp_path / "out")])
     assert rc == 0
-    poses = json.loads((tmp_path / "out" / "poses.json").read_text())
+    doc = json.loads((tmp_path / "out" / "poses.json").read_text())
+    poses = doc["objects"]
     assert [p["category"] for p in poses] == [o.category for o in objs]
+    assert [p["mask_id"] for p in poses] == list(range(1, len(objs) + 1))
     for p, o in zip(poses, objs):
         assert p["status"] == "ok"
         assert np.linalg.norm(np.array(p["translation_m"]) - o.translation) < 0.05
+    assert doc["intrinsics"] == {"fx": r.frame.intrinsics.fx, "fy": r.frame.intrinsics.fy,
+                                 "cx": r.frame.intrinsics.cx, "cy": r.frame.intrinsics.cy,
+                                 "width": 640, "height": 480}
+    from priorpose import __version__
+
+    est = doc["estimator"]
+    assert est["priorpose_version"] == __version__ and est["backend"]["name"] == "priorpose"
+    assert est["model"]["name"] == "priorpose-cpu-small" and len(est["model"]["sha256"]) == 64
     assert (tmp_path / "out" / "overlay.png").is_file()
+    # the folder opens in the 3D viewer, with the observed points of every object
+    assert main(["view", str(tmp_path / "out"), "--out", str(tmp_path / "view.html")]) == 0
+    from priorpose.viz.viewer import load_view
+
+    rows = load_view(tmp_path / "out").data["rows"]
+    assert [r["mask_id"] for r in rows] == list(range(1, len(objs) + 1))
+    assert all(r["points"] and r["pred"] for r in rows)
 
 
 def test_predict_binary_mask_is_one_instance_and_an_empty_one_is_an_error(tmp_path, capsys):
@@ -61,7 +78,8 @@ def test_predict_binary_mask_is_one_instance_and_an_empty_one_is_an_error(tmp_pa
             "--out", str(tmp_path / "out")]
     assert main([*args, "--masks", str(tmp_path / "bin.png"), "--categories", obj.category]) == 0
     poses = json.loads((tmp_path / "out" / "poses.json").read_text())
-    assert len(poses) == 1 and poses[0]["status"] == "ok"
+    poses = poses["objects"]
+    assert len(poses) == 1 and poses[0]["status"] == "ok" and poses[0]["mask_id"] == 255
     assert np.linalg.norm(np.array(poses[0]["translation_m"]) - obj.translation) < 0.05
     assert main([*args, "--masks", str(tmp_path / "empty.png")]) == 1
     assert "holds no instance" in capsys.readouterr().err
@@ -81,7 +99,9 @@ def test_demo_end_to_end(tmp_path, capsys):
     assert "rot err" in out and "gt-masks" in out
     for name in ("overlay.png", "shapes.png"):
         img = np.asarray(Image.open(tmp_path / name))
-        assert img.shape == (480, 640, 3) and img.std() > 5
+        assert img.shape[1:] == (640, 3) and img.std() > 5
+    assert np.asarray(Image.open(tmp_path / "overlay.png")).shape[0] == 480
+    assert np.asarray(Image.open(tmp_path / "shapes.png")).shape[0] > 480  # the title bar
 
 
 def test_eval_mask_perturbation():

@@ -8,6 +8,10 @@
 ``--bins visibility:0,0.4,0.7,1.01`` / ``--bins distance:0,0.6,0.8,10`` (repeatable, with
 --data) also score the objects split by visible fraction or camera distance (m), bins
 ``[lo, hi)``; see docs/evaluation.md.
+
+With --data and --out the report also holds ``results/`` (the results pickles) and
+``view.npz`` (observed and shape points per object, ``--view-points``), which
+``priorpose view REPORT_DIR --out view.html`` shows in 3D (docs/viewer.md).
 """
 
 from __future__ import annotations
@@ -54,6 +58,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="with --data: override a top-level estimator config key, value parsed "
                         "as YAML, e.g. --set outlier_factor=2.5 (repeatable)")
+    p.add_argument("--view-points", type=int, default=256, metavar="N",
+                   help="with --data and --out: save N observed and N shape points per object "
+                        "to view.npz for `priorpose view` (about 3 KiB per object; 0: none)")
     p.set_defaults(func=run)
     return p
 
@@ -94,15 +101,22 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--data needs --config CFG (and usually --checkpoint C)")
         from priorpose.eval.runner import run_dataset
 
+        if args.view_points < 0:
+            raise ConfigError(f"--view-points must be >= 0, got {args.view_points}")
         names = tuple(dict.fromkeys(b.name for b in binnings))
         run_ = run_dataset(args.data, args.config, args.checkpoint, args.split, args.limit,
                            mask_perturb=args.mask_perturb, attribute_names=names,
                            overrides=parse_overrides(args.overrides),
-                           detections=args.detections)
+                           detections=args.detections,
+                           view_points=args.view_points if args.out is not None else 0)
         records, attributes = run_.records, run_.attributes
         timings = {"ms_per_object": run_.ms_per_object, "objects": run_.objects}
         if args.out is not None:
             write_results(records, Path(args.out) / "results")
+            if run_.views is not None:
+                from priorpose.viz.view_data import write_view_data
+
+                write_view_data(Path(args.out) / "view.npz", run_.views)
     if args.limit is not None and args.results is not None:
         records = records[: args.limit]
     result = evaluate(records, iou=args.iou)
@@ -117,6 +131,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         paths = write_report(result, args.out, companion, timings)
         names = [p.name for p in paths.values()]
+        names += [n for n in ("results", "view.npz") if (Path(args.out) / n).exists()
+                  and args.data is not None]
         if bins_json is not None:
             import json
 

@@ -1,4 +1,20 @@
-"""``priorpose predict``: estimate poses on image files, write JSON and an overlay PNG."""
+"""``priorpose predict``: estimate poses on image files, write JSON and an overlay PNG.
+
+The output folder gets ``poses.json`` (the poses with the intrinsics, each object's mask id
+and the model that made them), ``overlay.png`` and ``view.npz`` (points for
+``priorpose view OUT --out view.html``). ``poses.json``::
+
+    {"estimator": {"priorpose_version", "model": {"name", "sha256", "step", "file"},
+                   "backend", "refine", "segmenter", "classifier", "config"},
+     "inputs": {"color", "depth", "masks", "categories", "depth_scale"},
+     "intrinsics": {"fx", "fy", "cx", "cy", "width", "height"},
+     "image_id": "predict",
+     "objects": [{"mask_id": 1, "category", "status", "message", "score", "rotation",
+                  "translation_m", "size_m", "extras"}, ...]}
+
+``mask_id`` is the object's value in the ``--masks`` label PNG (255 for a binary mask), or
+null for an object of the configured segmenter (no ``--masks``).
+"""
 
 from __future__ import annotations
 
@@ -29,7 +45,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+#: The ``image_id`` of the frame in ``poses.json`` and ``view.npz``.
+IMAGE_ID = "predict"
+
+
 def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
     import numpy as np
     from PIL import Image
 
@@ -37,12 +59,14 @@ def run(args: argparse.Namespace) -> int:
     from priorpose.core.images import read_image
     from priorpose.errors import InvalidInputError
     from priorpose.viz import draw_poses
+    from priorpose.viz.view_data import object_views, write_view_data
 
     presets = {"camera25": CameraIntrinsics.camera25, "real275": CameraIntrinsics.real275}
     K = presets[args.intrinsics]() if args.intrinsics in presets else \
         CameraIntrinsics.load(args.intrinsics)
     frame = RGBDFrame.from_files(args.color, args.depth, K, depth_scale=args.depth_scale)
     detections = None
+    mask_ids: list[int | None] = []
     if args.masks:
         labels = read_image(args.masks, "label PNG (one value per instance, 0/255 background)")
         if labels.ndim == 3:
@@ -63,16 +87,32 @@ def run(args: argparse.Namespace) -> int:
                 f"{len(ids)} instances in {args.masks} (ids {ids}) but {len(cats)} categories given"
             )
         detections = [Detection(labels == i, c) for i, c in zip(ids, cats)]
+        mask_ids = list(ids)
     overrides = {k: v for k, v in (("checkpoint", args.checkpoint), ("device", args.device)) if v}
     est = PoseEstimator.from_config(args.config, **overrides)
+    if detections is None:
+        detections = est.segmenter.segment(frame) if est.segmenter is not None else None
+        mask_ids = [None] * len(detections or [])
     poses = est.predict(frame, detections)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "poses.json").write_text(json.dumps([p.to_dict() for p in poses], indent=2))
+    doc = {
+        "estimator": est.describe(),
+        "inputs": {"color": str(args.color), "depth": str(args.depth), "masks": args.masks,
+                   "categories": args.categories, "depth_scale": args.depth_scale},
+        "intrinsics": dataclasses.asdict(K),
+        "image_id": IMAGE_ID,
+        "objects": [{"mask_id": m, **p.to_dict()} for m, p in zip(mask_ids, poses)],
+    }
+    (out / "poses.json").write_text(json.dumps(doc, indent=2))
     Image.fromarray(draw_poses(frame.color, K, poses)).save(out / "overlay.png")
+    views = object_views(IMAGE_ID, frame, [d.mask for d in detections or []], poses, est.priors,
+                         list(range(len(poses))))
+    write_view_data(out / "view.npz", views)
     for i, p in enumerate(poses):
         desc = (f"t=({p.translation[0]:+.3f},{p.translation[1]:+.3f},{p.translation[2]:+.3f}) m "
                 f"size=({p.size[0]:.3f},{p.size[1]:.3f},{p.size[2]:.3f}) m") if p.ok else p.message
         print(f"[{i}] {p.category:<8} {p.status.value:<15} {desc}")
-    print(f"wrote {out / 'poses.json'} and {out / 'overlay.png'}")
+    print(f"wrote {out / 'poses.json'}, {out / 'overlay.png'} and {out / 'view.npz'} "
+          f"(priorpose view {out} --out view.html)")
     return 0

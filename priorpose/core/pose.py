@@ -36,7 +36,7 @@ _BOX_SIGNS = np.array(
 )
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class ObjectPose:
     """The estimate for one detection.
 
@@ -77,6 +77,23 @@ class ObjectPose:
         if problem is not None:
             raise InvalidInputError(problem)
 
+    def __repr__(self) -> str:
+        """One line: category, status, t (m), size (m), rotation angle, score, extras' keys.
+
+        >>> ObjectPose("mug", np.eye(3), [0.0, -0.05, 0.7], [0.12, 0.09, 0.1], score=0.9)
+        ObjectPose('mug', ok, t=(+0.000, -0.050, +0.700) m, size=(0.120, 0.090, 0.100) m, \
+angle=0.0°, score=0.90)
+        """
+        if not self.ok:
+            why = f": {self.message}" if self.message else ""
+            return f"ObjectPose({self.category!r}, {self.status.value}{why}, score={self.score:.2f})"
+        t = ", ".join(f"{v:+.3f}" for v in self.translation)
+        s = ", ".join(f"{v:.3f}" for v in self.size)
+        angle = np.degrees(np.arccos(np.clip((np.trace(self.rotation) - 1) / 2, -1.0, 1.0)))
+        extras = f", extras=[{', '.join(self.extras)}]" if self.extras else ""
+        return (f"ObjectPose({self.category!r}, ok, t=({t}) m, size=({s}) m, angle={angle:.1f}°, "
+                f"score={self.score:.2f}{extras})")
+
     def problem(self) -> str | None:
         """Why this ok pose is not a valid pose (None when it is, or when it is not ok).
 
@@ -107,6 +124,31 @@ class ObjectPose:
         """A pose-less result explaining why no pose was estimated."""
         return cls(category or "unknown", np.eye(3), np.zeros(3), np.zeros(3), score,
                    status, message)
+
+    @classmethod
+    def from_sRT(cls, category: str, sRT: np.ndarray, extents: np.ndarray,
+                 score: float = 1.0) -> ObjectPose:
+        """The pose of a NOCS box: ``sRT`` ``(4, 4)`` (scale folded in) and NOCS ``extents``
+        ``(3,)``, as in results pickles; the inverse of :attr:`sRT` with
+        ``extents = size / ||size||``.
+
+        ``R = sR / cbrt(det sR)``, ``size = cbrt(det sR) * extents``. A block with
+        ``det sR <= 0`` (how failed predictions are stored, with zero scale) gives a
+        ``backend_failed`` failure.
+
+        >>> p = ObjectPose("can", np.eye(3), [0, 0, 1.0], [0.06, 0.12, 0.06])
+        >>> q = ObjectPose.from_sRT("can", p.sRT, p.size / p.scale)
+        >>> bool(np.allclose(q.size, p.size) and np.allclose(q.translation, p.translation))
+        True
+        """
+        sRT = np.asarray(sRT, dtype=np.float64)
+        det = float(np.linalg.det(sRT[:3, :3]))
+        if not det > 1e-12:
+            return cls.failure(category, PoseStatus.BACKEND_FAILED,
+                               "no pose (zero-scale box)", score)
+        scale = np.cbrt(det)
+        return cls(category, sRT[:3, :3] / scale, sRT[:3, 3],
+                   scale * np.asarray(extents, dtype=np.float64), float(score))
 
     @property
     def ok(self) -> bool:

@@ -118,6 +118,34 @@ class PoseEstimator:
         """The categories this estimator has priors for."""
         return sorted(self.priors)
 
+    def describe(self) -> dict[str, Any]:
+        """What produced this estimator's poses, as JSON-ready data (``poses.json``).
+
+        Returns:
+            ``{"priorpose_version", "model", "backend", "refine", "segmenter", "classifier",
+            "config"}``: ``model`` is the checkpoint's ``name``, ``sha256`` (its version) and
+            training ``step`` (:func:`~priorpose.train.checkpoint.checkpoint_info`), or just
+            the backend's name for a backend without weights; ``config`` where the config came
+            from (a preset, a file).
+        """
+        from priorpose import __version__
+
+        cfg = self.config
+        model: dict[str, Any] = {"name": cfg.backend.name}
+        if cfg.checkpoint:
+            from priorpose.train.checkpoint import checkpoint_info
+
+            model = checkpoint_info(cfg.checkpoint)
+        return {
+            "priorpose_version": __version__,
+            "model": model,
+            "backend": cfg.backend.to_dict(),
+            "refine": None if cfg.refine is None else cfg.refine.to_dict("method"),
+            "segmenter": None if cfg.segmenter is None else cfg.segmenter.name,
+            "classifier": None if cfg.classifier is None else cfg.classifier.name,
+            "config": cfg.source,
+        }
+
     def _observe(self, frame: RGBDFrame, det: Detection) -> ObjectObservation | None:
         # seeded by the mask itself, not by its place in the list: an object's points (and so
         # its pose) do not change when other detections are added, removed or reordered

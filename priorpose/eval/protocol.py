@@ -25,7 +25,9 @@ __all__ = [
     "DEFAULT_DEGREE_THRESHOLDS",
     "DEFAULT_SHIFT_THRESHOLDS",
     "HEADLINE_METRICS",
+    "IOU_POSE_THRESHOLD",
     "ObjectResult",
+    "size_error_rel",
     "EvalResult",
     "evaluate",
 ]
@@ -47,9 +49,15 @@ HEADLINE_METRICS: dict[str, tuple] = {
 }
 
 
-def _size_error(pred_sRT: np.ndarray, pred_scales: np.ndarray, gt_sRT: np.ndarray,
-                gt_scales: np.ndarray) -> float:
-    """Mean relative error of the metric box extents (for the per-object table)."""
+#: Pose errors are computed for predictions and GTs matched at an IoU above this (0.1 in every
+#: published evaluation).
+IOU_POSE_THRESHOLD = 0.1
+
+
+def size_error_rel(pred_sRT: np.ndarray, pred_scales: np.ndarray, gt_sRT: np.ndarray,
+                   gt_scales: np.ndarray) -> float:
+    """Mean over the axes of ``|s_pred - s_gt| / s_gt`` for the metric box extents
+    ``s = cbrt(det(sR)) * scales`` (the per-object table's ``size_error_rel``)."""
     ps = np.cbrt(np.linalg.det(pred_sRT[:3, :3])) * np.asarray(pred_scales, dtype=np.float64)
     gs = np.cbrt(np.linalg.det(gt_sRT[:3, :3])) * np.asarray(gt_scales, dtype=np.float64)
     return float(np.mean(np.abs(ps - gs) / np.maximum(gs, 1e-12)))
@@ -170,7 +178,7 @@ def evaluate(
     iou_thresholds: Sequence[float] = DEFAULT_IOU_THRESHOLDS,
     degree_thresholds: Sequence[float] = DEFAULT_DEGREE_THRESHOLDS,
     shift_thresholds: Sequence[float] = DEFAULT_SHIFT_THRESHOLDS,
-    iou_pose_threshold: float = 0.1,
+    iou_pose_threshold: float = IOU_POSE_THRESHOLD,
 ) -> EvalResult:
     """Score a dataset of per-image records with the NOCS protocol.
 
@@ -241,7 +249,7 @@ def evaluate(
                     row = (gi[j], float(overlaps[a, j]), float(err[0]), float(err[1]))
                 else:
                     row = (-1, float("nan"), float("nan"), float("nan"))
-                size_err = (_size_error(rec.pred_sRT[p], rec.pred_scales[p],
+                size_err = (size_error_rel(rec.pred_sRT[p], rec.pred_scales[p],
                                         rec.gt_sRT[gi[j]], rec.gt_scales[gi[j]])
                             if j > -1 else float("nan"))
                 objects.append(ObjectResult(rec.image_id, name, int(p), int(row[0]), *row[1:],

@@ -16,7 +16,7 @@ import numpy as np
 from priorpose.core import NOCS_CATEGORIES, ObjectPose
 from priorpose.errors import InvalidInputError, ShapeError
 
-__all__ = ["EvalRecord", "category_id", "poses_to_arrays"]
+__all__ = ["EvalRecord", "category_id", "poses_to_arrays", "scored_predictions"]
 
 _BOTTOM_ROW = np.array([0, 0, 0, 1])
 
@@ -120,13 +120,19 @@ class EvalRecord:
         identity pose and zero size, so they count as false positives; failures without a
         NOCS category (e.g. ``"unknown"``) cannot be scored and are dropped.
         """
-        pred = [p for p in pred if p.ok or p.category in NOCS_CATEGORIES]
+        pred = [pred[k] for k in scored_predictions(pred)]
         g_ids, g_sRT, g_ext, _ = poses_to_arrays(gt)
         p_ids, p_sRT, p_ext, p_scores = poses_to_arrays(pred)
         hv = np.ones(len(gt), dtype=np.int32) if gt_handle_visible is None else np.asarray(
             gt_handle_visible, dtype=np.int32
         )
         return cls(image_id, g_ids, g_sRT, g_ext, hv, p_ids, p_sRT, p_ext, p_scores)
+
+
+def scored_predictions(poses: Sequence[ObjectPose]) -> list[int]:
+    """Indices of the poses a record keeps as predictions, in order (:meth:`EvalRecord.from_poses`):
+    the ok ones and the failures with a NOCS category."""
+    return [k for k, p in enumerate(poses) if p.ok or p.category in NOCS_CATEGORIES]
 
 
 def poses_to_arrays(

@@ -21,7 +21,8 @@ from priorpose.data.safe_pickle import load as safe_load
 from priorpose.errors import DatasetError, InvalidInputError
 from priorpose.eval.records import EvalRecord
 
-__all__ = ["REQUIRED_KEYS", "record_from_dict", "record_to_dict", "read_results", "write_results"]
+__all__ = ["REQUIRED_KEYS", "record_from_dict", "record_to_dict", "read_results", "result_stem",
+           "write_results"]
 
 REQUIRED_KEYS: tuple[str, ...] = (
     "gt_class_ids", "gt_RTs", "gt_scales", "pred_class_ids", "pred_RTs", "pred_scales",
@@ -96,12 +97,18 @@ def read_results(path: str | Path) -> list[EvalRecord]:
     return records
 
 
+def result_stem(image_id: str) -> str:
+    """The file stem of an image's results pickle, which :func:`read_results` gives back as
+    the record's ``image_id``: ``"00000/0001"`` -> ``"results_00000_0001"``."""
+    return f"results_{image_id.replace('/', '_')}"
+
+
 def write_results(records: Iterable[EvalRecord], out_dir: str | Path) -> list[Path]:
     """Write one ``results_<image_id>.pkl`` per record (``/`` in ids becomes ``_``)."""
     out = Path(out_dir)
     paths = []
     for rec in records:
-        p = out / f"results_{rec.image_id.replace('/', '_')}.pkl"
+        p = out / f"{result_stem(rec.image_id)}.pkl"
         safe_dump(record_to_dict(rec), p)
         paths.append(p)
     return paths

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from priorpose.errors import ConfigError, DatasetError
-from priorpose.eval.records import EvalRecord
+from priorpose.eval.records import EvalRecord, scored_predictions
+from priorpose.viz.view_data import ObjectView
 
 __all__ = ["DatasetRun", "run_dataset", "mask_perturbation"]
 
@@ -36,12 +37,15 @@ class DatasetRun:
             record of that attribute of its GT objects (:mod:`priorpose.eval.difficulty`), and
             ``"pred_gt_index"``: per record, the ``(P,)`` GT object each prediction was made
             from. None otherwise.
+        views: with ``view_points``: the 3D viewer's points of every prediction
+            (:mod:`priorpose.viz.view_data`); None otherwise.
     """
 
     records: list[EvalRecord]
     ms_per_object: float
     objects: int
     attributes: dict[str, list[np.ndarray]] | None = None
+    views: list[ObjectView] | None = None
 
 
 def mask_perturbation(spec: str | None) -> Callable[[np.ndarray], np.ndarray]:
@@ -71,6 +75,7 @@ def run_dataset(
     split: str = "test", limit: int | None = None, *, progress: bool = True,
     mask_perturb: str | None = None, attribute_names: Sequence[str] = (),
     overrides: Mapping[str, Any] | None = None, detections: str | Path | None = None,
+    view_points: int = 0,
 ) -> DatasetRun:
     """Run the estimator ``config`` on the GT detections of every frame of ``split``.
 
@@ -88,6 +93,8 @@ def run_dataset(
             ``pred_class_ids``/``pred_scores``/``pred_masks``, or ``class_ids``/``scores``/
             ``masks``): the estimator runs on those detections instead of the GT masks, and a
             prediction's score is its detection's. Not with ``mask_perturb`` or attributes.
+        view_points: collect, per prediction, this many observed and shape points for the
+            3D viewer (``DatasetRun.views``); 0 collects none.
 
     Raises:
         ConfigError: the split has no frames (the message lists the subsets there are), or
@@ -122,6 +129,7 @@ def run_dataset(
     if limit is not None:
         refs = refs[:limit]
     records = []
+    views: list[ObjectView] | None = [] if view_points > 0 else None
     predict_s, n_objects = 0.0, 0
     for i, ref in enumerate(tqdm(refs, desc="eval", unit="frame", disable=not progress)):
         nf = read_frame(ref)
@@ -142,11 +150,19 @@ def run_dataset(
         predict_s += time.perf_counter() - t0
         n_objects += len(dets)
         pred = EvalRecord.from_poses(str(getattr(ref, "name", i)), [], preds)
+        kept = scored_predictions(preds)  # the predictions from_poses keeps, in order
+        if views is not None:
+            from priorpose.viz.view_data import object_views
+
+            index = {k: q for q, k in enumerate(kept)}
+            views += object_views(pred.image_id, nf.frame, [d.mask for d in dets], preds,
+                                  estimator.priors, [index.get(k) for k in range(len(preds))],
+                                  list(range(len(objs))) if detections is None else None,
+                                  n_points=view_points, seed=i)
         if attributes is not None:
             for name, values in object_attributes(nf, objs, attribute_names).items():
                 attributes[name].append(values)
-            # the predictions from_poses keeps, in order (its filter): one per GT mask
-            kept = [k for k, p in enumerate(preds) if p.ok or p.category in NOCS_CATEGORIES]
+            # one prediction per GT mask
             if len(preds) != len(objs) or len(kept) != len(pred.pred_class_ids):
                 raise RuntimeError(f"{pred.image_id}: {len(preds)} predictions for "
                                    f"{len(objs)} GT masks; expected one per mask, in order")
@@ -159,4 +175,4 @@ def run_dataset(
             np.array([int(bool(o.handle_visible)) for o in objs], dtype=np.int32),
             pred.pred_class_ids, pred.pred_sRT, pred.pred_scales, pred.pred_scores,
         ))
-    return DatasetRun(records, 1000 * predict_s / max(n_objects, 1), n_objects, attributes)
+    return DatasetRun(records, 1000 * predict_s / max(n_objects, 1), n_objects, attributes, views)

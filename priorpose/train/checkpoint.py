@@ -41,6 +41,7 @@ __all__ = [
     "verify_sha256",
     "save_weights",
     "load_checkpoint",
+    "checkpoint_info",
     "load_state_dict_into",
     "save_training_checkpoint",
     "find_last_checkpoint",
@@ -212,6 +213,36 @@ def load_checkpoint(
     config = json.loads(meta.get("config", "{}"))
     config.setdefault("_step", int(meta.get("step", 0)))
     return state, config
+
+
+def checkpoint_info(path: str | Path) -> dict[str, Any]:
+    """Which weights a checkpoint holds, for records of results (e.g. ``poses.json``).
+
+    Returns:
+        ``{"name", "file", "sha256", "step"}``: ``name`` is the file's stem
+        (``priorpose-cpu-small``), or ``<run folder>/<step folder>`` for a training run's
+        weights; ``sha256`` the weights' digest (the version: it changes with every release of
+        a shipped model); ``step`` the training step recorded in the header (0 if none).
+
+    Raises:
+        CheckpointError: the file does not exist or is not a safetensors file.
+    """
+    weights = _resolve_weights(Path(path))
+    if not weights.is_file():
+        raise CheckpointError(f"checkpoint file {weights} does not exist")
+    try:
+        from safetensors import safe_open
+
+        with safe_open(str(weights), framework="pt") as f:
+            meta = f.metadata() or {}
+    except (SafetensorError, OSError, ValueError) as e:
+        raise CheckpointError(f"checkpoint file {weights} is not a valid safetensors file: {e}"
+                              ) from None
+    name = weights.stem
+    if weights.name == WEIGHTS and weights.parent.parent.name == "checkpoints":
+        name = f"{weights.parent.parent.parent.name}/{weights.parent.name}"
+    return {"name": name, "file": str(weights.resolve()), "sha256": sha256_file(weights),
+            "step": int(meta.get("step", 0))}
 
 
 def load_state_dict_into(
