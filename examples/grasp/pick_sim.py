@@ -7,9 +7,8 @@ Success: the target rose >= 5 cm and touches both fingers at the end.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from pathlib import Path
+from typing import Protocol
 
 import mujoco
 import numpy as np
@@ -22,6 +21,14 @@ __all__ = ["PickResult", "execute_pick"]
 LIFT_SUCCESS_M = 0.05
 
 
+class Recorder(Protocol):
+    """What ``execute_pick`` tells a recorder (``pick_video.PickRecorder``)."""
+
+    def step(self, data: mujoco.MjData, step: int, phase: str) -> None: ...
+
+    def still(self, data: mujoco.MjData, text: str, seconds: float = 1.0) -> None: ...
+
+
 @dataclass(frozen=True)
 class PickResult:
     success: bool
@@ -30,29 +37,10 @@ class PickResult:
     sim_time_s: float
 
 
-class _Recorder:
-    def __init__(self, model: mujoco.MjModel, out_dir: Path, every: int) -> None:
-        self.out_dir, self.every, self.k, self.renderer = out_dir, every, 0, None
-        os.environ.setdefault("MUJOCO_GL", "egl")
-        try:
-            self.renderer = mujoco.Renderer(model, 480, 640)
-        except Exception as e:  # no GL context available: keep simulating, say why
-            print(f"[record] cannot create a MuJoCo renderer ({type(e).__name__}: {e}); "
-                  "try MUJOCO_GL=osmesa or MUJOCO_GL=egl. Continuing without frames.")
-        out_dir.mkdir(parents=True, exist_ok=True)
-
-    def __call__(self, data: mujoco.MjData, step: int) -> None:
-        if self.renderer is None or step % self.every:
-            return
-        from PIL import Image
-
-        self.renderer.update_scene(data, camera="scene_cam")
-        Image.fromarray(self.renderer.render()).save(self.out_dir / f"frame_{self.k:04d}.png")
-        self.k += 1
-
-
 def execute_pick(model: mujoco.MjModel, scene: TableScene, robot: RobotDescription, plan: Plan,
-                 q_home: np.ndarray, record_dir: Path | None = None) -> PickResult:
+                 q_home: np.ndarray, recorder: Recorder | None = None) -> PickResult:
+    """Run the pick of ``plan``; ``recorder`` gets every simulation step with its phase
+    (settle, approach, close, lift, hold) and a final still with the outcome."""
     data = mujoco.MjData(model)
     n = robot.n_arm
     arm_qadr = [model.jnt_qposadr[model.joint(j).id] for j in robot.arm_joints]
@@ -63,8 +51,8 @@ def execute_pick(model: mujoco.MjModel, scene: TableScene, robot: RobotDescripti
     target = scene.objects[scene.target].name
     body = model.body(target).id
     z0 = float(data.xpos[body][2])
-    rec = _Recorder(model, record_dir, 25) if record_dir is not None else None
     step = 0
+    phase = "settle"
     dt = model.opt.timestep
     open_w = min(robot.finger_open, plan.candidate.width / 2 + 0.012)
 
@@ -73,8 +61,8 @@ def execute_pick(model: mujoco.MjModel, scene: TableScene, robot: RobotDescripti
     def step_once():
         nonlocal step
         mujoco.mj_step(model, data)
-        if rec is not None:
-            rec(data, step)
+        if recorder is not None:
+            recorder.step(data, step, phase)
         step += 1
 
     def run(q_from, q_to, f_from, f_to, min_seconds):
@@ -95,16 +83,20 @@ def execute_pick(model: mujoco.MjModel, scene: TableScene, robot: RobotDescripti
 
     q = q_home[:n].copy()
     run(q, q, robot.finger_open, robot.finger_open, 0.3)  # settle
+    phase = "approach"
     run(q, plan.approach_path[0], robot.finger_open, open_w, 1.0)
     q = plan.approach_path[0]
     for q_next in plan.approach_path[1:]:
         run(q, q_next, open_w, open_w, 0.3)
         q = q_next
     sq = robot.finger_squeeze
+    phase = "close"
     run(q, q, open_w, sq, 0.8)  # close: force-limited squeeze
+    phase = "lift"
     for q_next in plan.lift_path:
         run(q, q_next, sq, sq, 0.4)
         q = q_next
+    phase = "hold"
     run(q, q, sq, sq, 0.5)  # hold
     lift = float(data.xpos[body][2]) - z0
     fingers = {model.body(b).id for b in robot.finger_links}
@@ -116,4 +108,6 @@ def execute_pick(model: mujoco.MjModel, scene: TableScene, robot: RobotDescripti
             if other in fingers:
                 touching.add(other)
     ok = lift >= LIFT_SUCCESS_M and touching == fingers
+    if recorder is not None:
+        recorder.still(data, f"{'success' if ok else 'FAIL: slipped'}, lift {lift:+.3f} m")
     return PickResult(ok, "" if ok else "slipped", lift, step * dt)
