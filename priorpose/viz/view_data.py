@@ -22,7 +22,7 @@ objects as ragged arrays::
     shape         (sum, 3)  float16
     shape_source  (Q,)      str: "reconstruction", "prior" or "" (no shape)
 
-With 256 + 256 points an object takes 3 KiB before compression (a 900-object split: ~2.5 MiB).
+With 256 + 256 points an object takes 3 KiB (the SynthNOCS test split, 904 objects: 2.6 MiB).
 """
 
 from __future__ import annotations
