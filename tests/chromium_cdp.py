@@ -150,6 +150,12 @@ class Chromium:
                 raise TimeoutError(f"{expression!r} stayed falsy for {timeout or self.timeout} s")
             time.sleep(0.1)
 
+    def painted(self, frames: int = 3) -> None:
+        """Wait for ``frames`` animation frames (WebGL draws after the page's promises)."""
+        self.evaluate(f"new Promise(done => {{ let n = {int(frames)}; const tick = () => --n > 0 "
+                      "? requestAnimationFrame(tick) : done(true); requestAnimationFrame(tick); })",
+                      await_promise=True)
+
     def click(self, x: float, y: float) -> None:
         """A left mouse click (press and release) at CSS pixel ``(x, y)`` of the viewport."""
         for kind in ("mousePressed", "mouseReleased"):

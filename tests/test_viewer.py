@@ -176,6 +176,7 @@ def test_page_in_headless_chromium(tmp_path):
         # the screenshot shows a 3D view: the plot area is far from uniform
         rect = b.evaluate("(() => { const r = document.getElementById('plot')"
                           ".getBoundingClientRect(); return [r.left, r.top, r.right, r.bottom]; })()")
+        b.painted()
         shot0 = np.asarray(Image.open(io.BytesIO(b.screenshot())).convert("RGB")).astype(int)
         x0, y0, x1, y1 = (int(v) for v in rect)
         view = shot0[y0 + 40:y1 - 5, x0 + 5:x1 - 5]
@@ -201,6 +202,7 @@ def test_page_in_headless_chromium(tmp_path):
         assert {o for r, _, o in widths if r != mug} == {0.3}
         assert b.evaluate("document.querySelector('tr.selected').getAttribute('data-row')") == str(mug)
         assert b.evaluate("document.getElementById('plot').getAttribute('data-selected')") == str(mug)
+        b.painted()
         shot1 = np.asarray(Image.open(io.BytesIO(b.screenshot())).convert("RGB")).astype(int)
         assert np.abs(shot1 - shot0).mean() > 0.5  # the view changed
 

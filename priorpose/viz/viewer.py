@@ -221,7 +221,10 @@ def _records_source(path: Path) -> tuple[list, Path | None, str]:
     if path.is_dir() and (path / "results").is_dir():
         metrics = path / "metrics.json"
         if metrics.is_file():
-            iou = json.loads(metrics.read_text()).get("iou_variant", iou)
+            try:
+                iou = json.loads(metrics.read_text()).get("iou_variant", iou)
+            except (json.JSONDecodeError, AttributeError) as e:
+                raise DatasetError(f"{metrics} is not a priorpose metrics.json: {e}") from None
         view = path / "view.npz"
         return read_results(path / "results"), view if view.is_file() else None, iou
     return read_results(path), None, iou
@@ -291,7 +294,8 @@ def load_view(source: str | Path, points: int = 256) -> ViewPage:
         if path.is_dir() and not (path / "results").is_dir() and not any(path.glob("*.pkl")):
             raise DatasetError(
                 f"{path} holds neither poses.json (a predict output), results/ (an eval report "
-                "written with --data and --out) nor results pickles")
+                "written with --data and --out) nor results pickles; for a report of `eval "
+                "--results DIR`, view DIR itself")
         from priorpose.eval.failures import FAILURES
 
         kind = "eval"
