@@ -12,7 +12,7 @@ Record of one frame (keys in this order)::
     ok               false when the frame failed as a whole (then "error" says why)
     error            null, or {"type": exception class, "message": ...}
     intrinsics       {fx, fy, cx, cy, width, height} of the frame's camera (px)
-    model            :func:`model_identity` of the estimator
+    model            :meth:`PoseEstimator.describe` (the same record as ``poses.json``)
     objects          one per detection, in detection order: detection (its index in the
                      frame), mask_pixels, box_xyxy (px, inclusive), detection_score, then
                      ObjectPose.to_dict(): category, status, message, score, rotation (3x3,
@@ -25,67 +25,13 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from dataclasses import asdict
-from pathlib import Path
 from typing import Any
 
 from priorpose.core.detection import Detection
 from priorpose.estimator.estimator import PoseEstimator
 from priorpose.sources.base import FrameSource, TimedFrame
 
-__all__ = ["model_identity", "predict_frames"]
-
-
-def _weights_file(path: Path) -> Path | None:
-    """The weights file a checkpoint path names (a file, a checkpoint or a run folder)."""
-    from priorpose.train.checkpoint import WEIGHTS, find_last_checkpoint
-
-    if path.is_file():
-        return path
-    if (path / WEIGHTS).is_file():
-        return path / WEIGHTS
-    last = find_last_checkpoint(path) if path.is_dir() else None
-    return None if last is None else last / WEIGHTS
-
-
-def model_identity(estimator: PoseEstimator) -> dict[str, Any]:
-    """What produced the poses: ``{"name", "backend", "config", "checkpoint",
-    "checkpoint_sha256", "refiner", "segmenter", "classifier", "priorpose_version"}``.
-
-    ``name`` is the checkpoint's file stem (its run folder's name for a generic
-    ``model.safetensors``), or the backend's name when there is no checkpoint (training-free
-    backends); ``checkpoint_sha256`` (the version of the weights) is read from the file's
-    ``.sha256`` sidecar, or computed.
-    """
-    from priorpose import __version__
-
-    cfg = estimator.config
-    weights = _weights_file(Path(cfg.checkpoint).resolve()) if cfg.checkpoint else None
-    sha = None
-    name = cfg.backend.name
-    if weights is not None:
-        side = weights.with_name(weights.name + ".sha256")
-        if side.is_file():
-            sha = side.read_text().split()[0]
-        else:
-            from priorpose.train.checkpoint import sha256_file
-
-            sha = sha256_file(weights)
-        name = weights.stem
-        if name == "model":  # RUN/checkpoints/step_N/model.safetensors or RUN/model.safetensors
-            run = weights.parent.parent.parent if weights.parent.name.startswith("step_") \
-                else weights.parent
-            name = run.name
-    return {
-        "name": name,
-        "backend": cfg.backend.name,
-        "config": cfg.source or None,
-        "checkpoint": str(weights) if weights is not None else cfg.checkpoint,
-        "checkpoint_sha256": sha,
-        "refiner": cfg.refine.name if cfg.refine is not None else None,
-        "segmenter": cfg.segmenter.name if cfg.segmenter is not None else None,
-        "classifier": cfg.classifier.name if cfg.classifier is not None else None,
-        "priorpose_version": __version__,
-    }
+__all__ = ["predict_frames"]
 
 
 def _object(k: int, det: Detection, pose: Any) -> dict[str, Any]:
@@ -106,7 +52,7 @@ def predict_frames(estimator: PoseEstimator, source: FrameSource, limit: int | N
         source: the frames.
         limit: stop after this many frames (None: all).
     """
-    model = model_identity(estimator)
+    model = estimator.describe()
     it = iter(source)
     n = 0
     while limit is None or n < limit:
