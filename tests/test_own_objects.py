@@ -111,7 +111,7 @@ def test_train_on_your_own_objects_end_to_end(tmp_path, monkeypatch, capsys):
     recs = [json.loads(x) for x in (tmp_path / "stream" / "frames.jsonl").read_text().split("\n")
             if x]
     assert len(recs) == 2 and all(r["ok"] for r in recs)
-    assert {r["model"]["name"] for r in recs} == {"own"}
+    assert {r["estimator"]["model"]["name"].split("/")[0] for r in recs} == {"own"}
     found = [o for r in recs for o in r["objects"]]
     assert found and {o["category"] for o in found} <= {"block", "flask"}
 

@@ -59,7 +59,7 @@ def test_folder_stream_writes_a_record_per_frame_and_survives_a_bad_frame(scenes
         assert rec["intrinsics"] == {"fx": 288.75, "fy": 288.75, "cx": 159.5, "cy": 119.5,
                                      "width": 320, "height": 240}
         assert rec["files"][0].endswith("_color.png") and rec["files"][1].endswith("_depth.png")
-        m = rec["model"]
+        m = rec["estimator"]
         assert m["model"]["name"] == "priorpose-cpu-small"
         assert m["backend"]["name"] == "priorpose"
         assert len(m["model"]["sha256"]) == 64 and m["priorpose_version"]

@@ -12,7 +12,7 @@ Record of one frame (keys in this order)::
     ok               false when the frame failed as a whole (then "error" says why)
     error            null, or {"type": exception class, "message": ...}
     intrinsics       {fx, fy, cx, cy, width, height} of the frame's camera (px)
-    model            :meth:`PoseEstimator.describe` (the same record as ``poses.json``)
+    estimator        :meth:`PoseEstimator.describe` (the record of ``poses.json``)
     objects          one per detection, in detection order: detection (its index in the
                      frame), mask_pixels, box_xyxy (px, inclusive), detection_score, then
                      ObjectPose.to_dict(): category, status, message, score, rotation (3x3,
@@ -52,7 +52,7 @@ def predict_frames(estimator: PoseEstimator, source: FrameSource, limit: int | N
         source: the frames.
         limit: stop after this many frames (None: all).
     """
-    model = estimator.describe()
+    described = estimator.describe()
     it = iter(source)
     n = 0
     while limit is None or n < limit:
@@ -67,7 +67,7 @@ def predict_frames(estimator: PoseEstimator, source: FrameSource, limit: int | N
             "frame": item.index, "timestamp_s": item.timestamp,
             "timestamp_source": item.timestamp_source, "files": list(item.files),
             "ok": True, "error": None, "intrinsics": asdict(source.intrinsics),
-            "model": model, "objects": [],
+            "estimator": described, "objects": [],
         }
         timings = {"read": 1e3 * (t_read - t0), "segment": 0.0, "predict": 0.0}
         try:
