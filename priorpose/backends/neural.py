@@ -17,15 +17,27 @@ import torch
 from priorpose.backends.base import Backend, ObservationBatch
 from priorpose.core.pose import ObjectPose, PoseStatus
 from priorpose.errors import CheckpointError, ConfigError
+from priorpose.models.export import (
+    ONNX_OPSET,
+    OnnxRuntimeNetwork,
+    export_onnx,
+    weights_fingerprint,
+)
 from priorpose.models.image_encoders import IMAGE_ENCODERS, ImageEncoder
 from priorpose.models.priorpose_net import ModelConfig, PriorPoseNet, get_preset
 from priorpose.models.umeyama import umeyama_batched
 
-__all__ = ["NeuralBackend", "BACKEND_VARIANTS", "build_network", "register_neural_backends"]
+__all__ = ["NeuralBackend", "BACKEND_VARIANTS", "RUNTIMES", "build_network", "onnx_cache_path",
+           "register_neural_backends"]
 
 #: registered backend name -> model variant
 BACKEND_VARIANTS = {"priorpose": "joint", "priorpose-serial": "serial",
                     "priorpose-noprior": "noprior"}
+#: what runs the network: PyTorch, or its ONNX export in onnxruntime
+RUNTIMES = ("torch", "onnxruntime")
+#: batch of the ONNX graph the backend exports for itself (objects are run one at a time; on 2
+#: CPU threads a batch of 8 is no faster per object, docs/deploy.md)
+ONNX_CACHE_BATCH = 1
 
 
 class NeuralBackend(Backend):
@@ -36,10 +48,18 @@ class NeuralBackend(Backend):
         device: torch device string.
         name: the registered name, for messages.
         batch_size: objects per forward pass.
+        pose_source: the pose returned, ``"regressor"`` or ``"umeyama"`` (see the factory).
+        runtime: ``"torch"`` runs ``net``; ``"onnxruntime"`` runs its ONNX export
+            (:class:`~priorpose.models.export.OnnxRuntimeNetwork`, CPU only), the same
+            outputs to float rounding (docs/deploy.md).
+        onnx_file: with ``runtime="onnxruntime"``: an ``.onnx`` file exported from ``net``'s
+            weights (``priorpose export``); None exports ``net`` once into the cache
+            (:func:`onnx_cache_path`) and reuses that file afterwards.
     """
 
     def __init__(self, net: PriorPoseNet, device: str = "cpu", name: str = "priorpose",
-                 batch_size: int = 16, pose_source: str = "regressor"):
+                 batch_size: int = 16, pose_source: str = "regressor", runtime: str = "torch",
+                 onnx_file: str | Path | None = None):
         self.net = net.to(device).eval()
         self.device = torch.device(device)
         self.name = name
@@ -48,6 +68,17 @@ class NeuralBackend(Backend):
             raise ConfigError(f"pose_source {pose_source!r} is not valid. Valid: "
                               "['regressor', 'umeyama']")
         self.pose_source = pose_source
+        if runtime not in RUNTIMES:
+            raise ConfigError(f"runtime {runtime!r} is not valid. Valid: {list(RUNTIMES)}")
+        if onnx_file is not None and runtime != "onnxruntime":
+            raise ConfigError(f"onnx_file is only read by runtime 'onnxruntime', not {runtime!r}")
+        self.runtime = runtime
+        self.onnx: OnnxRuntimeNetwork | None = None
+        if runtime == "onnxruntime":
+            if self.device.type != "cpu":
+                raise ConfigError(f"runtime 'onnxruntime' runs on the CPU; device {device!r} "
+                                  "needs runtime 'torch'")
+            self.onnx = _onnx_network(self.net, onnx_file)
 
     @property
     def n_points(self) -> int:
@@ -78,13 +109,14 @@ class NeuralBackend(Backend):
                 results[i] = pose
         return [r for r in results if r is not None]
 
-    def _run(self, batch: ObservationBatch) -> list[ObjectPose]:
+    def network_inputs(self, batch: ObservationBatch) -> dict[str, torch.Tensor]:
+        """The network's inputs for a batch of objects of known categories (on the device):
+        ``points``, ``crop``, ``crop_index``, ``category_id`` and, but for ``noprior``,
+        ``prior`` resampled to ``cfg.n_prior`` points (shapes: :meth:`PriorPoseNet.forward`)."""
         cfg, dev = self.net.cfg, self.device
-        points = torch.as_tensor(batch.points, dtype=torch.float32, device=dev)
-        crops = torch.as_tensor(batch.crops, device=dev).permute(0, 3, 1, 2).float() / 255.0
         inputs = {
-            "points": points,
-            "crop": crops,
+            "points": torch.as_tensor(batch.points, dtype=torch.float32, device=dev),
+            "crop": torch.as_tensor(batch.crops, device=dev).permute(0, 3, 1, 2).float() / 255.0,
             "crop_index": torch.as_tensor(batch.crop_index, dtype=torch.long, device=dev),
             "category_id": torch.tensor([cfg.categories.index(c) for c in batch.categories],
                                         dtype=torch.long, device=dev),
@@ -93,7 +125,12 @@ class NeuralBackend(Backend):
             inputs["prior"] = torch.as_tensor(
                 np.stack([p.resampled(cfg.n_prior) for p in batch.priors]), dtype=torch.float32,
                 device=dev)
-        out = self.net(inputs)
+        return inputs
+
+    def _run(self, batch: ObservationBatch) -> list[ObjectPose]:
+        inputs = self.network_inputs(batch)
+        points = inputs["points"]
+        out = self.net(inputs) if self.onnx is None else self.onnx(inputs)
         fit = umeyama_batched(out["nocs"], points, out["reliability"])
         canon = out["model"] if out["model"] is not None else out["nocs"]
         extent = canon.amax(1) - canon.amin(1)
@@ -123,6 +160,42 @@ class NeuralBackend(Backend):
         return poses
 
 
+def onnx_cache_path(net: PriorPoseNet, batch_size: int = ONNX_CACHE_BATCH) -> Path:
+    """Where the backend keeps its own ONNX export of ``net``: the priorpose cache folder
+    (``$PRIORPOSE_CACHE_DIR``, else ``~/.cache/priorpose``), ``onnx/``, named by the weights'
+    fingerprint, the batch, the opset and the torch version (a new torch exports anew)."""
+    from priorpose.data.sample_cache import default_cache_dir
+
+    tag = f"{weights_fingerprint(net)[:16]}-b{batch_size}-opset{ONNX_OPSET}-torch{torch.__version__}"
+    return default_cache_dir() / "onnx" / f"priorpose-{tag}.onnx"
+
+
+def _onnx_network(net: PriorPoseNet, onnx_file: str | Path | None) -> OnnxRuntimeNetwork:
+    """``onnx_file`` (checked to hold ``net``'s weights), or the cached export of ``net``."""
+    import os
+    import tempfile
+
+    if onnx_file is None:
+        path = onnx_cache_path(net)
+        if not path.is_file():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+            os.close(fd)
+            try:
+                export_onnx(net.to("cpu"), tmp, ONNX_CACHE_BATCH)
+                os.replace(tmp, path)
+            finally:
+                Path(tmp).unlink(missing_ok=True)
+        return OnnxRuntimeNetwork(path)
+    onnx = OnnxRuntimeNetwork(onnx_file)
+    if onnx.info.config != net.cfg or onnx.info.weights_sha256 != weights_fingerprint(net):
+        raise CheckpointError(
+            f"{onnx_file} was not exported from this backend's weights (its fingerprint "
+            f"{onnx.info.weights_sha256[:12]}, the checkpoint's {weights_fingerprint(net)[:12]}): "
+            "export the checkpoint in use with `priorpose export`, or omit onnx_file")
+    return onnx
+
+
 def build_network(config: dict[str, Any], context: Any = None) -> PriorPoseNet:
     """A network from a checkpoint's config: either the run config (its ``model`` section) or a
     model config dict. Image encoders not built in are built from the plugin registry."""
@@ -142,12 +215,15 @@ def build_network(config: dict[str, Any], context: Any = None) -> PriorPoseNet:
 
 def _make_factory(name: str, variant: str):
     def factory(context: Any, *, preset: str = "cpu-small", random_init: bool = False,
-                batch_size: int = 16, pose_source: str = "regressor") -> NeuralBackend:
+                batch_size: int = 16, pose_source: str = "regressor", runtime: str = "torch",
+                onnx_file: str | None = None) -> NeuralBackend:
         """Build from ``context.checkpoint``; ``random_init=True`` (smoke tests only) builds an
         untrained ``preset`` network when no checkpoint is given. ``pose_source``: the pose
         returned, ``"regressor"`` (the paper's deep pose regressor) or ``"umeyama"`` (the
         reliability-weighted similarity fit of the NOCS correspondences); the other one is kept
-        in the extras (``regressed_pose`` / ``umeyama_pose``)."""
+        in the extras (``regressed_pose`` / ``umeyama_pose``). ``runtime``: ``"torch"`` or
+        ``"onnxruntime"`` (the network's ONNX export, ``onnx_file`` or exported once into the
+        cache; CPU only; docs/deploy.md)."""
         ckpt: Path | None = getattr(context, "checkpoint", None)
         device = getattr(context, "device", "cpu")
         if ckpt is None:
@@ -157,7 +233,7 @@ def _make_factory(name: str, variant: str):
                     "`priorpose train`), or random_init=True for an untrained smoke-test model")
             torch.manual_seed(int(getattr(context, "seed", 0)))
             net = PriorPoseNet(get_preset(preset).replace(variant=variant))
-            return NeuralBackend(net, device, name, batch_size, pose_source)
+            return NeuralBackend(net, device, name, batch_size, pose_source, runtime, onnx_file)
         from priorpose.train.checkpoint import load_checkpoint, load_state_dict_into
 
         state, config = load_checkpoint(ckpt)
@@ -170,7 +246,7 @@ def _make_factory(name: str, variant: str):
                                   f"{name!r} needs {variant!r} (use backend "
                                   f"{_name_of(net.cfg.variant)!r})")
         load_state_dict_into(net, state, source=f"checkpoint {ckpt}")
-        return NeuralBackend(net, device, name, batch_size, pose_source)
+        return NeuralBackend(net, device, name, batch_size, pose_source, runtime, onnx_file)
 
     factory.__name__ = f"{name.replace('-', '_')}_backend"
     return factory

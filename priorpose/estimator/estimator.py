@@ -146,7 +146,9 @@ class PoseEstimator:
             "config": cfg.source,
         }
 
-    def _observe(self, frame: RGBDFrame, det: Detection) -> ObjectObservation | None:
+    def observe(self, frame: RGBDFrame, det: Detection) -> ObjectObservation | None:
+        """The observation :meth:`predict` gives the backend for ``det`` (its points, crop and
+        pixel indices at the backend's sizes), or None with too few valid depth pixels."""
         # seeded by the mask itself, not by its place in the list: an object's points (and so
         # its pose) do not change when other detections are added, removed or reordered
         key = zlib.crc32(np.packbits(np.asarray(det.mask, dtype=bool)).tobytes())
@@ -195,7 +197,7 @@ class PoseEstimator:
                 results[i] = ObjectPose.failure(det.category, PoseStatus.EMPTY_MASK,
                                                 "the mask is empty", det.score)
                 continue
-            obs = self._observe(frame, det)
+            obs = self.observe(frame, det)
             if obs is None:
                 n = int((det.mask & frame.valid_depth).sum())
                 results[i] = ObjectPose.failure(

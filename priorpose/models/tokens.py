@@ -18,6 +18,11 @@ from priorpose.models.pointnet2 import PointNet2Encoder
 __all__ = ["coordinate_mlp", "ObservationTokenizer", "PriorTokenizer"]
 
 
+def _tracing() -> bool:
+    """True while ``torch.jit.trace`` or ``torch.export`` (the ONNX exporter) records the graph."""
+    return torch.jit.is_tracing() or torch.compiler.is_exporting()
+
+
 def coordinate_mlp(out_channels: int, hidden: int = 64) -> nn.Sequential:
     """``(..., 3) -> (..., out_channels)`` positional MLP."""
     return nn.Sequential(nn.Linear(3, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, out_channels))
@@ -69,7 +74,10 @@ class PriorTokenizer(nn.Module):
             raise InvalidInputError(f"the model was built for {self.n_prior} prior points, "
                                     f"got {prior.shape[1]}")
         cid = category_id.long() if self.n_categories > 1 else torch.zeros_like(category_id).long()
-        if cid.numel() and (int(cid.min()) < 0 or int(cid.max()) >= self.n_categories):
+        # the range check reads values, which a recorded graph cannot branch on: skipped while
+        # tracing or exporting (OnnxRuntimeNetwork checks the ids before it runs the graph)
+        if not _tracing() and cid.numel() and (int(cid.min()) < 0
+                                               or int(cid.max()) >= self.n_categories):
             raise InvalidInputError(f"category_id must be in [0, {self.n_categories}), "
                                     f"got {cid.tolist()}")
         # a one-hot product, not ``self.learn[cid]``: the backward of advanced indexing

@@ -84,6 +84,12 @@ def _stream(xyz: torch.Tensor, n_seeds: int, knn_k: int, eps: float):
     return seed_idx, q, nbr, K
 
 
+def _true_like(idx: torch.Tensor) -> torch.Tensor:
+    # a tensor source, not the scalar ``True``: the TorchScript tracer has no scatter_ for a
+    # bool scalar (docs/deploy.md)
+    return torch.ones(idx.shape, dtype=torch.bool, device=idx.device)
+
+
 @torch.no_grad()
 def build_routing(obs_xyz: torch.Tensor, prior_xyz: torch.Tensor | None, n_obs_seeds: int,
                   n_prior_seeds: int, knn_k: int, eps: float = 1e-6) -> SeedRouting:
@@ -101,14 +107,14 @@ def build_routing(obs_xyz: torch.Tensor, prior_xyz: torch.Tensor | None, n_obs_s
     s_o, q_o, nbr_o, Ko = _stream(obs_xyz, n_obs_seeds, knn_k, eps)
     if prior_xyz is None:
         allowed = torch.zeros(B, N, Ko, dtype=torch.bool, device=obs_xyz.device)
-        allowed.scatter_(2, nbr_o, True)
+        allowed.scatter_(2, nbr_o, _true_like(nbr_o))
         return SeedRouting(s_o, None, allowed, q_o, torch.gather(q_o, 1, s_o))
     M = prior_xyz.shape[1]
     s_p, q_p, nbr_p, Kp = _stream(prior_xyz, n_prior_seeds, knn_k, eps)
     allowed = torch.zeros(B, N + M, Ko + Kp, dtype=torch.bool, device=obs_xyz.device)
-    allowed[:, :N].scatter_(2, nbr_o, True)
+    allowed[:, :N].scatter_(2, nbr_o, _true_like(nbr_o))
     allowed[:, :N, Ko:] = True
-    allowed[:, N:, Ko:].scatter_(2, nbr_p, True)
+    allowed[:, N:, Ko:].scatter_(2, nbr_p, _true_like(nbr_p))
     allowed[:, N:, :Ko] = True
     q_seeds = torch.cat([torch.gather(q_o, 1, s_o), torch.gather(q_p, 1, s_p)], 1)
     return SeedRouting(s_o, s_p, allowed, torch.cat([q_o, q_p], 1), q_seeds)
