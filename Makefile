@@ -11,6 +11,8 @@ SYSTEM_PACKAGES := libusb-1.0-0 libgl1 libegl1 libosmesa6
 # For `make test` only: headless Chromium opens the `priorpose view` page (tests/test_viewer.py).
 TEST_SYSTEM_PACKAGES := chromium
 OUT ?= outputs/demo
+# Index for torch, e.g. https://download.pytorch.org/whl/cpu (empty: pip's configured index)
+TORCH_INDEX ?=
 
 .PHONY: demo test lint system-deps test-system-deps env clean
 
@@ -52,7 +54,7 @@ $(STAMP): pyproject.toml plugins/priorpose-geometric/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	# CPU build of torch first (plain `torch` could pull a multi-GB CUDA build).
-	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
 	$(PIP) install -q -e ".[grasp,test,realsense]" -e plugins/priorpose-geometric
 	touch $(STAMP)
 

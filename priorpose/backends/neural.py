@@ -35,8 +35,8 @@ BACKEND_VARIANTS = {"priorpose": "joint", "priorpose-serial": "serial",
                     "priorpose-noprior": "noprior"}
 #: what runs the network: PyTorch, or its ONNX export in onnxruntime
 RUNTIMES = ("torch", "onnxruntime")
-#: batch of the ONNX graph the backend exports for itself (objects are run one at a time; on 2
-#: CPU threads a batch of 8 is no faster per object, docs/deploy.md)
+#: batch of the ONNX graph the backend exports for itself: 1 runs a frame's objects one call
+#: each, never paying for padding (a frame often has fewer objects than a larger graph batch)
 ONNX_CACHE_BATCH = 1
 
 
@@ -60,25 +60,24 @@ class NeuralBackend(Backend):
     def __init__(self, net: PriorPoseNet, device: str = "cpu", name: str = "priorpose",
                  batch_size: int = 16, pose_source: str = "regressor", runtime: str = "torch",
                  onnx_file: str | Path | None = None):
-        self.net = net.to(device).eval()
-        self.device = torch.device(device)
-        self.name = name
-        self.batch_size = max(1, int(batch_size))
         if pose_source not in ("regressor", "umeyama"):
             raise ConfigError(f"pose_source {pose_source!r} is not valid. Valid: "
                               "['regressor', 'umeyama']")
-        self.pose_source = pose_source
         if runtime not in RUNTIMES:
             raise ConfigError(f"runtime {runtime!r} is not valid. Valid: {list(RUNTIMES)}")
         if onnx_file is not None and runtime != "onnxruntime":
             raise ConfigError(f"onnx_file is only read by runtime 'onnxruntime', not {runtime!r}")
+        if runtime == "onnxruntime" and torch.device(device).type != "cpu":
+            raise ConfigError(f"runtime 'onnxruntime' runs on the CPU; device {device!r} needs "
+                              "runtime 'torch'")
+        self.net = net.to(device).eval()
+        self.device = torch.device(device)
+        self.name = name
+        self.batch_size = max(1, int(batch_size))
+        self.pose_source = pose_source
         self.runtime = runtime
-        self.onnx: OnnxRuntimeNetwork | None = None
-        if runtime == "onnxruntime":
-            if self.device.type != "cpu":
-                raise ConfigError(f"runtime 'onnxruntime' runs on the CPU; device {device!r} "
-                                  "needs runtime 'torch'")
-            self.onnx = _onnx_network(self.net, onnx_file)
+        self.onnx: OnnxRuntimeNetwork | None = (
+            _onnx_network(self.net, onnx_file) if runtime == "onnxruntime" else None)
 
     @property
     def n_points(self) -> int:

@@ -1,5 +1,6 @@
-"""``priorpose bench [model|fusion|all|ablation]``: CPU latency, training throughput, fusion
-scaling, and the paper's ablation tables end to end.
+"""``priorpose bench [model|fusion|all|ablation|train|resampling|runtime]``: CPU latency,
+training throughput, fusion scaling, PyTorch against onnxruntime, and the paper's ablation
+tables end to end.
 
 - ``model``: forward latency per object (B=1) and per batch of 8, and training samples/s
   (forward + loss + backward + AdamW step, batch 8), for the ``cpu-small`` and ``paper``
@@ -19,6 +20,13 @@ scaling, and the paper's ablation tables end to end.
   outside the training loop (imports, dataset index, cache build or opening, the final
   checkpoint) and, when a setting built its sample cache, the build time. Values with commas
   (lists) cannot be given in ``--setting``; use ``--set`` for those (applied to every setting).
+- ``runtime``: PyTorch against onnxruntime for a model's network (``--model``, default
+  ``priorpose``): the network alone at each ``--batches`` size (real objects of rendered
+  frames, ms per call and per object) and the whole ``predict`` per object (the estimator
+  less its segmenter, classifier and refiner), ``--threads`` threads for both runtimes
+  (:func:`priorpose.deploy.bench_runtimes`; it exports the ONNX graphs it needs first)::
+
+      OMP_NUM_THREADS=2 priorpose bench runtime --threads 2 --batches 1,8 --repeats 20
 - ``ablation``: train every variant of the paper's Tables 6-8 on SynthNOCS with one budget,
   evaluate each on the test split and write ``RUNS/summary.json`` and ``RUNS/tables.md``
   (:mod:`priorpose.experiments.ablation`; resumable, finished variants are not rerun)::
@@ -43,14 +51,9 @@ TOKENS = (768, 1536, 3072, 6144)
 
 
 def _batch(cfg: Any, B: int, gen: Any) -> dict[str, Any]:
-    import torch
+    from priorpose.models.export import example_inputs
 
-    N, M, S = cfg.n_obs, cfg.n_prior, cfg.crop_size
-    pts = torch.randn(B, N, 3, generator=gen) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
-    return {"points": pts, "crop": torch.rand(B, 3, S, S, generator=gen),
-            "crop_index": torch.randint(0, S * S, (B, N), generator=gen),
-            "prior": torch.randn(B, M, 3, generator=gen) * 0.2,
-            "category_id": torch.randint(0, len(cfg.categories), (B,), generator=gen)}
+    return example_inputs(cfg, B, generator=gen)
 
 
 def _targets(batch: dict[str, Any], B: int, gen: Any) -> dict[str, Any]:
@@ -274,6 +277,23 @@ def _run_ablation(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_runtime(args: argparse.Namespace) -> int:
+    import torch
+
+    from priorpose.deploy import bench_runtimes
+
+    batches = [int(b) for b in args.batches.split(",")]
+    rows = bench_runtimes(args.model, batches=batches, threads=args.threads,
+                          repeats=args.repeats)
+    print(_table(rows))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"threads": args.threads, "torch": torch.__version__,
+                               "model": args.model, "runtime": rows}, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
 def _run_resampling(args: argparse.Namespace) -> int:
     import torch
 
@@ -301,6 +321,8 @@ def _run(args: argparse.Namespace) -> int:
         return _run_resampling(args)
     if args.what == "ablation":
         return _run_ablation(args)
+    if args.what == "runtime":
+        return _run_runtime(args)
     if args.what == "train":
         settings = dict(TRAIN_SETTINGS)
         if args.setting:
@@ -338,8 +360,9 @@ def register(subparsers) -> None:
     """Add ``priorpose bench`` to the CLI."""
     p = subparsers.add_parser("bench", help="CPU latency / throughput / fusion benchmarks",
                               description=__doc__.split("\n\n")[0])
-    p.add_argument("what", nargs="?", choices=("model", "fusion", "all", "ablation", "train",
-                                                    "resampling"),
+    p.add_argument("what", nargs="?",
+                   choices=("model", "fusion", "all", "ablation", "train", "resampling",
+                            "runtime"),
                    default="all")
     p.add_argument("--presets", default="cpu-small,paper")
     p.add_argument("--tokens", default=",".join(map(str, TOKENS)))
@@ -351,6 +374,10 @@ def register(subparsers) -> None:
                    help="a named setting of training overrides (repeatable; default: "
                         "before/after)")
     t.add_argument("--warmup", type=int, default=20, help="untimed steps first")
+    rt = p.add_argument_group("runtime")
+    rt.add_argument("--model", default="priorpose",
+                    help="preset, config or checkpoint whose network is timed")
+    rt.add_argument("--batches", default="1,8", help="network batch sizes (comma list)")
     a = p.add_argument_group("ablation")
     a.add_argument("--tables", default="A,B,C", help="tables to build, from A, B, C")
     a.add_argument("--data", default="data/synthnocs",

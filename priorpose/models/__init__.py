@@ -1,7 +1,8 @@
 """The PriorPose network and its parts (pure torch, CPU-friendly).
 
 ``PriorPoseNet(ModelConfig)`` with presets in ``PRESETS``; fusion in
-:mod:`~priorpose.models.transformer`, point ops in :mod:`~priorpose.models.ops`.
+:mod:`~priorpose.models.transformer`, point ops in :mod:`~priorpose.models.ops`; ONNX and
+TorchScript export in :mod:`~priorpose.models.export`.
 """
 
 from priorpose.models.heads import rotation_6d_to_matrix
@@ -15,7 +16,14 @@ from priorpose.models.image_encoders import (
     sample_point_features,
 )
 from priorpose.models.pointnet2 import PointNet2Encoder
-from priorpose.models.priorpose_net import PRESETS, ModelConfig, PriorPoseNet, get_preset
+from priorpose.models.priorpose_net import (
+    PRESETS,
+    ModelConfig,
+    NetRouting,
+    PriorPoseNet,
+    get_preset,
+    network_routing,
+)
 from priorpose.models.transformer import DenseTransformer, SeededTransformer
 from priorpose.models.umeyama import BatchedSimilarity, umeyama_batched
 
@@ -28,11 +36,13 @@ __all__ = [
     "Dinov2Encoder",
     "ImageEncoder",
     "ModelConfig",
+    "NetRouting",
     "PointNet2Encoder",
     "PriorPoseNet",
     "SeededTransformer",
     "build_image_encoder",
     "get_preset",
+    "network_routing",
     "register_builtin_image_encoders",
     "rotation_6d_to_matrix",
     "sample_point_features",

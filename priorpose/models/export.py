@@ -1,11 +1,18 @@
 """The PriorPose network as a file: ONNX (run by onnxruntime) and TorchScript (run by libtorch).
 
-Both formats hold the whole network, routing included: the farthest-point seeds, ball queries,
-kNN gates and geometry-quality scores of PointNet++ and the seeded transformer are computed
-inside the graph from the input points, as :meth:`PriorPoseNet.forward` computes them. They
-depend on the points only (never on learned features) and every op they use has an ONNX
-equivalent (the FPS loop of ``k`` steps is unrolled, its length fixed by the config), so the
-file needs no Python on the side and gives the same neighbourhoods as PyTorch.
+Where the routing is computed. The network's neighbourhoods (PointNet++'s farthest-point
+centres, ball groups and interpolation neighbours; the seeded transformer's seeds, kNN mask and
+geometry-quality scores: :class:`~priorpose.models.priorpose_net.NetRouting`) are discrete
+choices made from the input points alone. A TorchScript file runs PyTorch's own kernels, so it
+keeps the routing inside its graph and makes the same choices (its outputs equal PyTorch's
+bit for bit). An ONNX graph run by onnxruntime computes distances with other kernels, whose last
+bits differ: a point within about ``1e-6`` of a ball radius or a kNN tie then lands in another
+neighbourhood, which moves a few points' NOCS by up to ``5e-4`` (1 object in 8 of SynthNOCS val
+with the routing inside the graph). So the ONNX graph takes the routing as inputs, computed by
+PyTorch's code (:func:`~priorpose.models.priorpose_net.network_routing`, parameter-free,
+:class:`OnnxRuntimeNetwork` does it), and holds everything learned: its outputs equal PyTorch's
+to float rounding (below ``1e-4``; docs/deploy.md). The ``serial`` variant's second pass routes
+on the network's own output, so that one stays inside the graph.
 
 Convention: the boundary is positional tensors, in this order (``B`` objects, ``N =
 cfg.n_obs`` points, ``M = cfg.n_prior`` prior points, ``S = cfg.crop_size``):
@@ -20,12 +27,12 @@ input                   shape, dtype     meaning
 ``prior``               (B, M, 3) f32    category prior, NOCS (not for ``noprior``)
 ======================  ===============  ===========================================
 
-outputs: ``nocs`` (B, N, 3), ``reliability`` (B, N) in [0, 1], ``model`` (B, M, 3) NOCS (not
+then, ONNX only, the routing tensors of :func:`routing_names` (:func:`routing_tensors`).
+Outputs: ``nocs`` (B, N, 3), ``reliability`` (B, N) in [0, 1], ``model`` (B, M, 3) NOCS (not
 for ``noprior``), ``rotation`` (B, 3, 3) NOCS to camera, ``translation`` (B, 3) m, ``size``
 (B, 3) m: :meth:`PriorPoseNet.forward`'s outputs, unchanged. ONNX graphs have a fixed batch
 ``B`` (the ``batch_size`` of :func:`export_onnx`; :class:`OnnxRuntimeNetwork` splits and pads
-other batches); TorchScript files take any ``B``. ONNX drops an input the graph does not read
-(``category_id`` when the prior tokens share one table, ``n_categories == 1``).
+other batches); TorchScript files take any ``B``. ONNX drops an input the graph does not read.
 """
 
 from __future__ import annotations
@@ -43,7 +50,9 @@ import torch
 from torch import nn
 
 from priorpose.errors import CheckpointError, ConfigError, InvalidInputError, ShapeError
-from priorpose.models.priorpose_net import ModelConfig, PriorPoseNet
+from priorpose.models.pointnet2 import GeometryRouting
+from priorpose.models.priorpose_net import ModelConfig, NetRouting, PriorPoseNet, network_routing
+from priorpose.models.transformer import SeedRouting
 
 __all__ = [
     "INPUT_NAMES",
@@ -53,6 +62,9 @@ __all__ = [
     "ExportInfo",
     "NetworkBoundary",
     "boundary_names",
+    "routing_names",
+    "routing_tensors",
+    "routing_from_tensors",
     "example_inputs",
     "weights_fingerprint",
     "export_network",
@@ -79,13 +91,54 @@ def boundary_names(cfg: ModelConfig) -> tuple[tuple[str, ...], tuple[str, ...]]:
     return INPUT_NAMES, OUTPUT_NAMES
 
 
-def example_inputs(cfg: ModelConfig, batch: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
+def routing_names(cfg: ModelConfig) -> tuple[str, ...]:
+    """Names of the routing tensors of a network of this config, in input order."""
+    n1, n2 = len(cfg.pn2_radii[0]), len(cfg.pn2_radii[1])
+    names = ["sa1_centres", *(f"sa1_group{i}" for i in range(n1)), "sa2_centres",
+             *(f"sa2_group{i}" for i in range(n2)), "fp2_neighbours", "fp1_neighbours"]
+    if cfg.fusion == "seeded":
+        names += ["seed_obs"] + (["seed_prior"] if cfg.variant != "noprior" else []) + [
+            "seed_allowed", "seed_q_tokens", "seed_q_seeds"]
+    return tuple(names)
+
+
+def routing_tensors(routing: NetRouting) -> dict[str, torch.Tensor]:
+    """The routing as named tensors (:func:`routing_names`; int64 indices, bool mask, float
+    scores)."""
+    g, r = routing.geometry, routing.seeds
+    out = {"sa1_centres": g.centres1, **{f"sa1_group{i}": t for i, t in enumerate(g.groups1)},
+           "sa2_centres": g.centres2, **{f"sa2_group{i}": t for i, t in enumerate(g.groups2)},
+           "fp2_neighbours": g.up2, "fp1_neighbours": g.up1}
+    if r is not None:
+        out["seed_obs"] = r.seed_obs
+        if r.seed_prior is not None:
+            out["seed_prior"] = r.seed_prior
+        out.update(seed_allowed=r.allowed, seed_q_tokens=r.q_tokens, seed_q_seeds=r.q_seeds)
+    return out
+
+
+def routing_from_tensors(cfg: ModelConfig, tensors: Mapping[str, torch.Tensor]) -> NetRouting:
+    """Inverse of :func:`routing_tensors`."""
+    n1, n2 = len(cfg.pn2_radii[0]), len(cfg.pn2_radii[1])
+    g = GeometryRouting(tensors["sa1_centres"], tuple(tensors[f"sa1_group{i}"] for i in range(n1)),
+                        tensors["sa2_centres"], tuple(tensors[f"sa2_group{i}"] for i in range(n2)),
+                        tensors["fp2_neighbours"], tensors["fp1_neighbours"])
+    seeds = None
+    if cfg.fusion == "seeded":
+        seeds = SeedRouting(tensors["seed_obs"], tensors.get("seed_prior"),
+                            tensors["seed_allowed"], tensors["seed_q_tokens"],
+                            tensors["seed_q_seeds"])
+    return NetRouting(g, seeds)
+
+
+def example_inputs(cfg: ModelConfig, batch: int = 1, seed: int = 0,
+                   generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
     """Random network inputs of the config's sizes (tracing, exporting, timing).
 
     ``points`` is a 5 cm Gaussian blob 0.7 m in front of the camera; the other inputs are
-    uniform over their ranges. Deterministic for a ``seed``.
+    uniform over their ranges. Deterministic for a ``seed``, or drawn from ``generator``.
     """
-    gen = torch.Generator().manual_seed(seed)
+    gen = generator if generator is not None else torch.Generator().manual_seed(seed)
     N, M, S = cfg.n_obs, cfg.n_prior, cfg.crop_size
     pts = torch.randn(batch, N, 3, generator=gen) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
     return {"points": pts, "crop": torch.rand(batch, 3, S, S, generator=gen),
@@ -97,17 +150,23 @@ def example_inputs(cfg: ModelConfig, batch: int = 1, seed: int = 0) -> dict[str,
 class NetworkBoundary(nn.Module):
     """:class:`PriorPoseNet` with positional tensors in and out, the form a graph file needs.
 
-    ``forward(points, crop, crop_index, category_id[, prior])`` returns the tuple of
-    :func:`boundary_names`' outputs; the values are ``net``'s own.
+    ``forward(points, crop, crop_index, category_id[, prior][, *routing])`` returns the tuple
+    of :func:`boundary_names`' outputs; the values are ``net``'s own. With
+    ``routing_inputs=True`` the routing tensors (:func:`routing_names`) follow the inputs and
+    the network uses them instead of computing its routing.
     """
 
-    def __init__(self, net: PriorPoseNet):
+    def __init__(self, net: PriorPoseNet, routing_inputs: bool = False):
         super().__init__()
         self.net = net
-        self.input_names, self.output_names = boundary_names(net.cfg)
+        self.routing_inputs = routing_inputs
+        ins, self.output_names = boundary_names(net.cfg)
+        self.input_names = ins + (routing_names(net.cfg) if routing_inputs else ())
 
     def forward(self, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        out = self.net(dict(zip(self.input_names, tensors)))
+        named = dict(zip(self.input_names, tensors))
+        routing = routing_from_tensors(self.net.cfg, named) if self.routing_inputs else None
+        out = self.net(named, routing)
         return tuple(out[k] for k in self.output_names)  # type: ignore[misc]
 
 
@@ -166,12 +225,12 @@ class ExportInfo:
             raise CheckpointError(f"{source} has unreadable priorpose export metadata: {e}") from e
 
 
-def _info(net: PriorPoseNet, fmt: str, batch_size: int | None) -> ExportInfo:
+def _info(net: PriorPoseNet, fmt: str, batch_size: int | None,
+          inputs: tuple[str, ...]) -> ExportInfo:
     from priorpose import __version__
 
-    ins, outs = boundary_names(net.cfg)
-    return ExportInfo(fmt, net.cfg, weights_fingerprint(net), batch_size, ins, outs,
-                      torch.__version__, __version__)
+    return ExportInfo(fmt, net.cfg, weights_fingerprint(net), batch_size, inputs,
+                      boundary_names(net.cfg)[1], torch.__version__, __version__)
 
 
 def _needs(module: str, what: str) -> Any:
@@ -207,13 +266,14 @@ def _prepare(net: PriorPoseNet) -> PriorPoseNet:
 
 
 def export_onnx(net: PriorPoseNet, path: str | Path, batch_size: int = 1) -> Path:
-    """Write ``net`` as an ONNX graph with a fixed batch (opset :data:`ONNX_OPSET`).
+    """Write ``net`` as an ONNX graph with a fixed batch (opset :data:`ONNX_OPSET`) that takes
+    the routing as inputs (module docstring).
 
     Uses the ``torch.export``-based exporter; the onnxscript graph optimizer is not run (it
     folds ``x + 1e-8`` into ``x``, which turns the ``1 / (d + eps)`` weights of
     :func:`~priorpose.models.ops.three_nn_interpolate` into ``inf`` where ``d = 0``);
-    onnxruntime optimizes the graph itself when it loads it. Takes about a minute for the
-    ``cpu-small`` network on 2 cores.
+    onnxruntime optimizes the graph itself when it loads it. Slow (``torch.export`` traces the
+    whole network symbolically): a one-off cost, which the backend caches.
 
     Args:
         net: the network, on the CPU.
@@ -231,8 +291,9 @@ def export_onnx(net: PriorPoseNet, path: str | Path, batch_size: int = 1) -> Pat
     onnx = _needs("onnx", "ONNX export")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    wrapper = NetworkBoundary(net).eval()
+    wrapper = NetworkBoundary(net, routing_inputs=True).eval()
     x = example_inputs(net.cfg, batch_size)
+    x.update(routing_tensors(network_routing(net.cfg, x["points"], x.get("prior"))))
     args = tuple(x[k] for k in wrapper.input_names)
     loggers = [logging.getLogger(n) for n in ("torch.onnx", "torch.export", "torch._export")]
     levels = [lg.level for lg in loggers]
@@ -250,13 +311,14 @@ def export_onnx(net: PriorPoseNet, path: str | Path, batch_size: int = 1) -> Pat
             lg.setLevel(level)
     model = program.model_proto
     entry = model.metadata_props.add()
-    entry.key, entry.value = _META_KEY, _info(net, "onnx", batch_size).to_json()
+    entry.key, entry.value = _META_KEY, _info(net, "onnx", batch_size, wrapper.input_names).to_json()
     onnx.save_model(model, str(path))
     return path
 
 
 def export_torchscript(net: PriorPoseNet, path: str | Path) -> Path:
-    """Write ``net`` as a traced TorchScript module (``torch.jit.load``, libtorch).
+    """Write ``net`` as a traced TorchScript module (``torch.jit.load``, libtorch), routing
+    inside (module docstring).
 
     The trace takes any batch size ``B`` (its shapes are read at run time); ``N``, ``M`` and
     ``S`` are those of the config. The export metadata is the file's extra file
@@ -275,8 +337,8 @@ def export_torchscript(net: PriorPoseNet, path: str | Path) -> Path:
         # which is right for a network of fixed N, M and S
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         traced = torch.jit.trace(wrapper, args, check_trace=False)
-    torch.jit.save(traced, str(path),
-                   _extra_files={_META_KEY: _info(net, "torchscript", None).to_json()})
+    info = _info(net, "torchscript", None, wrapper.input_names)
+    torch.jit.save(traced, str(path), _extra_files={_META_KEY: info.to_json()})
     return path
 
 
@@ -330,9 +392,11 @@ class OnnxRuntimeNetwork:
     """An exported ONNX network run by onnxruntime, called like :class:`PriorPoseNet`.
 
     ``net(batch)`` takes the dict of tensors :meth:`PriorPoseNet.forward` takes and returns
-    the same dict of CPU tensors. Batches of another size than the graph's are split into
-    chunks of the graph's batch, the last one padded by repeating its last object (objects
-    never interact in the network, so padding changes no result).
+    the same dict of CPU tensors. The routing is computed by PyTorch
+    (:func:`~priorpose.models.priorpose_net.network_routing`) and fed to the graph. Batches
+    of another size than the graph's are split into chunks of the graph's batch, the last one
+    padded by repeating its last object (objects never interact in the network, so padding
+    changes no result).
 
     Args:
         path: an ``.onnx`` file from :func:`export_onnx`.
@@ -366,38 +430,36 @@ class OnnxRuntimeNetwork:
         return int(self.info.batch_size)  # type: ignore[arg-type]
 
     def __call__(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor | None]:
-        missing = [k for k in self._feeds if k not in batch]
+        cfg, G = self.cfg, self.batch_size
+        names = boundary_names(cfg)[0]
+        missing = [k for k in names if k not in batch]
         if missing:
             raise InvalidInputError(f"batch lacks {missing}; it has {sorted(batch)}")
-        arrays = {k: batch[k].detach().cpu().numpy() for k in self._feeds}
-        B = len(arrays[self._feeds[0]])
-        for k, a in arrays.items():
-            if len(a) != B:
-                raise ShapeError(f"batch[{k!r}] has {len(a)} items, batch[{self._feeds[0]!r}] {B}")
-        cfg, G = self.cfg, self.batch_size
-        want = {"points": (cfg.n_obs, 3), "crop": (3, cfg.crop_size, cfg.crop_size),
-                "crop_index": (cfg.n_obs,), "prior": (cfg.n_prior, 3), "category_id": ()}
-        for k, a in arrays.items():
-            if a.shape[1:] != want[k]:
-                raise ShapeError(f"the exported graph takes {k} (B, {', '.join(map(str, want[k]))})"
-                                 f", got {tuple(a.shape)}")
-        if "category_id" in arrays and cfg.n_categories > 1:  # as PriorTokenizer checks: the
-            ids = arrays["category_id"]                      # graph's one-hot gives a wrong id
-            if ids.size and (ids.min() < 0 or ids.max() >= cfg.n_categories):  # a zero row
-                raise InvalidInputError(f"category_id must be in [0, {cfg.n_categories}), "
-                                        f"got {ids.tolist()}")
-        dtypes = {"crop_index": np.int64, "category_id": np.int64}
-        arrays = {k: np.ascontiguousarray(a, dtype=dtypes.get(k, np.float32))
+        x = {k: batch[k].detach().cpu() for k in names}
+        B = len(x["points"])
+        S = cfg.crop_size
+        want = {"points": (B, cfg.n_obs, 3), "crop": (B, 3, S, S), "crop_index": (B, cfg.n_obs),
+                "category_id": (B,), "prior": (B, cfg.n_prior, 3)}
+        for k, v in x.items():
+            if tuple(v.shape) != want[k]:
+                raise ShapeError(f"the exported network takes {k} {want[k]} here, got "
+                                 f"{tuple(v.shape)}")
+        ids = x["category_id"]
+        if cfg.n_categories > 1 and B and (int(ids.min()) < 0 or int(ids.max()) >= cfg.n_categories):
+            # PriorTokenizer's check (the graph's one-hot would give a wrong id a zero row)
+            raise InvalidInputError(f"category_id must be in [0, {cfg.n_categories}), "
+                                    f"got {ids.tolist()}")
+        x.update(routing_tensors(network_routing(cfg, x["points"].float(), x.get("prior"))))
+        arrays = {k: x[k].numpy() for k in self._feeds}
+        arrays = {k: a if a.dtype in (np.int64, np.bool_) else a.astype(np.float32, copy=False)
                   for k, a in arrays.items()}
         chunks: list[list[np.ndarray]] = []
         for start in range(0, B, G):
             n = min(G, B - start)
-            feed = {}
-            for k, a in arrays.items():
-                part = a[start:start + n]
-                if n < G:
-                    part = np.concatenate([part, np.repeat(part[-1:], G - n, axis=0)])
-                feed[k] = part
+            feed = {k: a[start:start + n] for k, a in arrays.items()}
+            if n < G:  # pad with copies of the last object
+                feed = {k: np.concatenate([a, np.repeat(a[-1:], G - n, axis=0)])
+                        for k, a in feed.items()}
             chunks.append([o[:n] for o in self.session.run(self._outputs, feed)])
         outs: dict[str, torch.Tensor | None] = {
             name: torch.from_numpy(np.concatenate([c[i] for c in chunks]))

@@ -142,20 +142,24 @@ def gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 
 
 def three_nn_interpolate(unknown: torch.Tensor, known: torch.Tensor, known_feats: torch.Tensor,
-                         eps: float = 1e-8) -> torch.Tensor:
+                         eps: float = 1e-8, idx: torch.Tensor | None = None) -> torch.Tensor:
     """Inverse-distance weighted interpolation from the 3 nearest known points.
 
     Args:
         unknown: ``(B, n, 3)`` where features are wanted.
         known: ``(B, m, 3)`` where they are known (``m >= 1``; fewer than 3 uses all of them).
         known_feats: ``(B, m, C)``.
+        idx: ``(B, n, k)`` the neighbours to use, nearest first (``knn(unknown, known, k)``'s
+            indices); None finds the 3 nearest.
 
     Returns:
         ``(B, n, C)`` with weights ``1 / (d + eps)`` normalized over the neighbours (``d`` the
         Euclidean distance).
     """
-    k = min(3, known.shape[1])
-    dist2, idx = knn(unknown, known, k)
+    if idx is None:
+        _, idx = knn(unknown, known, min(3, known.shape[1]))
+    # the distances as knn returns them (recomputed from the points, in idx's order)
+    dist2 = ((gather_points(known, idx) - unknown.unsqueeze(2)) ** 2).sum(-1)
     w = 1.0 / (dist2.sqrt() + eps)
     w = w / w.sum(-1, keepdim=True)
     return (gather_points(known_feats, idx) * w.unsqueeze(-1)).sum(-2)

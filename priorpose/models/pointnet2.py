@@ -11,14 +11,64 @@ units of the object radius.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 from torch import nn
 
 from priorpose.errors import ConfigError
-from priorpose.models.ops import ball_query, farthest_point_sampling, gather_points, three_nn_interpolate
+from priorpose.models.ops import (
+    ball_query,
+    farthest_point_sampling,
+    gather_points,
+    knn,
+    three_nn_interpolate,
+)
 
-__all__ = ["SetAbstraction", "FeaturePropagation", "PointNet2Encoder"]
+__all__ = ["GeometryRouting", "geometry_routing", "SetAbstraction", "FeaturePropagation",
+           "PointNet2Encoder"]
+
+
+class GeometryRouting(NamedTuple):
+    """Which points PointNet++ groups and interpolates from: a function of the points alone.
+
+    Attributes:
+        centres1: ``(B, S1)`` FPS indices of the level-1 centres into the ``N`` points.
+        groups1: per level-1 radius, ``(B, S1, ns)`` ball-query indices into the points.
+        centres2: ``(B, S2)`` FPS indices of the level-2 centres into the level-1 centres.
+        groups2: per level-2 radius, ``(B, S2, ns)`` indices into the level-1 centres.
+        up2: ``(B, S1, k)`` the ``k <= 3`` nearest level-2 centres of each level-1 centre.
+        up1: ``(B, N, k)`` the ``k <= 3`` nearest level-1 centres of each point.
+    """
+
+    centres1: torch.Tensor
+    groups1: tuple[torch.Tensor, ...]
+    centres2: torch.Tensor
+    groups2: tuple[torch.Tensor, ...]
+    up2: torch.Tensor
+    up1: torch.Tensor
+
+
+def _route(xyz: torch.Tensor, npoint: int, radii: Sequence[float], nsamples: Sequence[int]
+           ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+    idx = farthest_point_sampling(xyz, min(npoint, xyz.shape[1]))
+    centres = gather_points(xyz, idx)
+    return idx, tuple(ball_query(centres, xyz, r, ns) for r, ns in zip(radii, nsamples))
+
+
+@torch.no_grad()
+def geometry_routing(xyz: torch.Tensor, npoints: Sequence[int], radii: Sequence[Sequence[float]],
+                     nsamples: Sequence[Sequence[int]]) -> GeometryRouting:
+    """The routing of a two-level :class:`PointNet2Encoder` of these sizes (its constructor's
+    arguments) for ``xyz`` ``(B, N, 3)`` normalized points: FPS centres and ball groups per
+    level, then the 3 nearest coarser centres for each propagation."""
+    c1, g1 = _route(xyz, npoints[0], radii[0], nsamples[0])
+    xyz1 = gather_points(xyz, c1)
+    c2, g2 = _route(xyz1, npoints[1], radii[1], nsamples[1])
+    xyz2 = gather_points(xyz1, c2)
+    _, up2 = knn(xyz1, xyz2, min(3, xyz2.shape[1]))
+    _, up1 = knn(xyz, xyz1, min(3, xyz1.shape[1]))
+    return GeometryRouting(c1, g1, c2, g2, up2, up1)
 
 
 def _mlp(widths: Sequence[int]) -> nn.Sequential:
@@ -48,15 +98,21 @@ class SetAbstraction(nn.Module):
         self.mlps = nn.ModuleList(_mlp([in_channels + 3, *mlp]) for _ in radii)
         self.out_channels = mlp[-1] * len(radii)
 
-    def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None
+    def route(self, xyz: torch.Tensor) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """The centres ``(B, S)`` (FPS indices into ``xyz`` ``(B, N, 3)``) and, per radius,
+        their ball groups ``(B, S, ns)``."""
+        return _route(xyz, self.npoint, self.radii, self.nsamples)
+
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None,
+                route: tuple[torch.Tensor, Sequence[torch.Tensor]] | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``xyz`` ``(B, N, 3)``, ``feats`` ``(B, N, C)`` or None -> centres ``(B, S, 3)``,
-        features ``(B, S, out_channels)``."""
-        S = min(self.npoint, xyz.shape[1])
-        centres = gather_points(xyz, farthest_point_sampling(xyz, S))
+        """``xyz`` ``(B, N, 3)``, ``feats`` ``(B, N, C)`` or None, ``route`` from
+        :meth:`route` (None computes it) -> centres ``(B, S, 3)``, features
+        ``(B, S, out_channels)``."""
+        centre_idx, groups = route if route is not None else self.route(xyz)
+        centres = gather_points(xyz, centre_idx)
         outs = []
-        for r, ns, mlp in zip(self.radii, self.nsamples, self.mlps):
-            idx = ball_query(centres, xyz, r, ns)  # (B, S, ns)
+        for r, idx, mlp in zip(self.radii, groups, self.mlps):
             local = (gather_points(xyz, idx) - centres.unsqueeze(2)) / r
             if feats is not None:
                 local = torch.cat([local, gather_points(feats, idx)], -1)
@@ -78,9 +134,12 @@ class FeaturePropagation(nn.Module):
         self.out_channels = mlp[-1]
 
     def forward(self, xyz_fine: torch.Tensor, xyz_coarse: torch.Tensor,
-                feats_fine: torch.Tensor | None, feats_coarse: torch.Tensor) -> torch.Tensor:
-        """``(B, n, 3)``, ``(B, m, 3)``, ``(B, n, C1)`` | None, ``(B, m, C2)`` -> ``(B, n, out)``."""
-        up = three_nn_interpolate(xyz_fine, xyz_coarse, feats_coarse)
+                feats_fine: torch.Tensor | None, feats_coarse: torch.Tensor,
+                neighbours: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, n, 3)``, ``(B, m, 3)``, ``(B, n, C1)`` | None, ``(B, m, C2)`` -> ``(B, n, out)``;
+        ``neighbours`` ``(B, n, k)``: the nearest coarse points of each fine one (None: found
+        here)."""
+        up = three_nn_interpolate(xyz_fine, xyz_coarse, feats_coarse, idx=neighbours)
         if feats_fine is not None:
             up = torch.cat([up, feats_fine], -1)
         return self.mlp(up)
@@ -111,9 +170,17 @@ class PointNet2Encoder(nn.Module):
         self.fp1 = FeaturePropagation(2 * c + 3, [2 * c, out_channels])
         self.out_channels = out_channels
 
-    def forward(self, xyz: torch.Tensor) -> torch.Tensor:
-        """``(B, N, 3)`` normalized points -> ``(B, N, D_g)`` per-point features."""
-        xyz1, f1 = self.sa1(xyz, None)
-        xyz2, f2 = self.sa2(xyz1, f1)
-        f1 = self.fp2(xyz1, xyz2, f1, f2)
-        return self.fp1(xyz, xyz1, xyz, f1)
+    def routing(self, xyz: torch.Tensor) -> GeometryRouting:
+        """The groups and neighbours :meth:`forward` uses for ``(B, N, 3)`` normalized points."""
+        return geometry_routing(xyz, (self.sa1.npoint, self.sa2.npoint),
+                                (self.sa1.radii, self.sa2.radii),
+                                (self.sa1.nsamples, self.sa2.nsamples))
+
+    def forward(self, xyz: torch.Tensor, routing: GeometryRouting | None = None) -> torch.Tensor:
+        """``(B, N, 3)`` normalized points -> ``(B, N, D_g)`` per-point features; ``routing``
+        from :meth:`routing` for these points (None computes it)."""
+        r = routing if routing is not None else self.routing(xyz)
+        xyz1, f1 = self.sa1(xyz, None, (r.centres1, r.groups1))
+        xyz2, f2 = self.sa2(xyz1, f1, (r.centres2, r.groups2))
+        f1 = self.fp2(xyz1, xyz2, f1, f2, r.up2)
+        return self.fp1(xyz, xyz1, xyz, f1, r.up1)

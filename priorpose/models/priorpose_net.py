@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import torch
 from torch import nn
@@ -20,11 +20,17 @@ from priorpose.checks import check_known_keys
 from priorpose.errors import ConfigError, InvalidInputError, ShapeError, UnknownNameError
 from priorpose.models.heads import DeformationHead, NocsHead, PoseRegressor
 from priorpose.models.image_encoders import ImageEncoder, build_image_encoder
-from priorpose.models.pointnet2 import PointNet2Encoder
+from priorpose.models.pointnet2 import GeometryRouting, PointNet2Encoder, geometry_routing
 from priorpose.models.tokens import ObservationTokenizer, PriorTokenizer
-from priorpose.models.transformer import DenseTransformer, SeededTransformer
+from priorpose.models.transformer import (
+    DenseTransformer,
+    SeededTransformer,
+    SeedRouting,
+    build_routing,
+)
 
-__all__ = ["ModelConfig", "PRESETS", "get_preset", "PriorPoseNet", "normalize_points"]
+__all__ = ["ModelConfig", "PRESETS", "get_preset", "PriorPoseNet", "NetRouting", "network_routing",
+           "normalize_points"]
 
 _FUSIONS = ("seeded", "dense")
 _VARIANTS = ("joint", "serial", "noprior")
@@ -175,6 +181,37 @@ def normalize_points(points: torch.Tensor, quantile: float = 0.9, min_radius: fl
     return (points - c.unsqueeze(1)) / rho.view(-1, 1, 1), c, rho
 
 
+class NetRouting(NamedTuple):
+    """Every neighbourhood :class:`PriorPoseNet` uses, from the input points and prior alone
+    (no learned feature): :meth:`PriorPoseNet.routing`.
+
+    Attributes:
+        geometry: PointNet++'s centres, ball groups and interpolation neighbours.
+        seeds: the seeded transformer's seeds, kNN mask and quality scores (None for the
+            dense fusion). The ``serial`` variant's second pass routes on its own output and
+            always computes its routing itself.
+    """
+
+    geometry: GeometryRouting
+    seeds: SeedRouting | None
+
+
+@torch.no_grad()
+def network_routing(cfg: ModelConfig, points: torch.Tensor, prior: torch.Tensor | None = None
+                    ) -> NetRouting:
+    """The neighbourhoods a :class:`PriorPoseNet` of config ``cfg`` uses for ``points``
+    ``(B, N, 3)`` (camera frame, m) and ``prior`` ``(B, M, 3)`` (NOCS; ignored by
+    ``noprior``): computed from the normalized points exactly as the network's forward
+    computes them. Needs no weights."""
+    xyz, _, _ = normalize_points(points, cfg.radius_quantile)
+    geometry = geometry_routing(xyz, cfg.pn2_npoints, cfg.pn2_radii, cfg.pn2_nsamples)
+    seeds = None
+    if cfg.fusion == "seeded":
+        seeds = build_routing(xyz, None if cfg.variant == "noprior" else prior, cfg.n_obs_seeds,
+                              cfg.n_prior_seeds, cfg.knn_k)
+    return NetRouting(geometry, seeds)
+
+
 class _Fusion(nn.Module):
     """One fusion pass: the configured transformer plus the two source tags."""
 
@@ -192,9 +229,10 @@ class _Fusion(nn.Module):
             self.net = DenseTransformer(D, cfg.n_heads, cfg.n_blocks, cfg.mlp_ratio, cfg.dropout)
 
     def forward(self, t_obs: torch.Tensor, xyz: torch.Tensor, t_prior: torch.Tensor | None,
-                prior_xyz: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+                prior_xyz: torch.Tensor | None, routing: SeedRouting | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor | None]:
         t_prior = None if t_prior is None else t_prior + self.tag_prior
-        return self.net(t_obs + self.tag_obs, xyz, t_prior, prior_xyz)
+        return self.net(t_obs + self.tag_obs, xyz, t_prior, prior_xyz, routing)
 
 
 class PriorPoseNet(nn.Module):
@@ -225,7 +263,12 @@ class PriorPoseNet(nn.Module):
             self.prior_tokens_2 = PriorTokenizer(D, cfg.n_prior, cfg.n_categories)
             self.fusion_2 = _Fusion(cfg)
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor | None]:
+    def routing(self, points: torch.Tensor, prior: torch.Tensor | None = None) -> NetRouting:
+        """:func:`network_routing` of this network's config."""
+        return network_routing(self.cfg, points, prior)
+
+    def forward(self, batch: dict[str, torch.Tensor], routing: NetRouting | None = None
+                ) -> dict[str, torch.Tensor | None]:
         """Run the network.
 
         Args:
@@ -233,6 +276,9 @@ class PriorPoseNet(nn.Module):
                 [0, 1]; ``crop_index`` ``(B, N)`` int64 ``row * S + col``; ``prior``
                 ``(B, M, 3)`` NOCS (unused by ``noprior``); ``category_id`` ``(B,)`` int64.
                 Other keys are ignored.
+            routing: :meth:`routing` of these points and prior, computed elsewhere (an ONNX
+                graph takes it as inputs, docs/deploy.md); None computes it here. Either way
+                the outputs are the same.
 
         Returns:
             ``nocs`` ``(B, N, 3)``; ``reliability`` ``(B, N)`` in [0, 1]; ``model`` ``(B, M, 3)``
@@ -248,17 +294,18 @@ class PriorPoseNet(nn.Module):
             raise ShapeError(f"need points (B, N, 3) and crop (B, 3, S, S), got "
                              f"{tuple(points.shape)} and {tuple(crop.shape)}")
         xyz, centre, rho = normalize_points(points, cfg.radius_quantile)
-        t_obs = self.obs_tokens(xyz, crop, batch["crop_index"])
+        geometry, seeds = routing if routing is not None else (None, None)
+        t_obs = self.obs_tokens(xyz, crop, batch["crop_index"], geometry)
         cid = batch["category_id"]
 
         model: torch.Tensor | None = None
         if cfg.variant == "noprior":
-            f_obs, _ = self.fusion(t_obs, xyz, None, None)
+            f_obs, _ = self.fusion(t_obs, xyz, None, None, seeds)
         else:
             if "prior" not in batch:
                 raise InvalidInputError(f"variant {cfg.variant!r} needs batch['prior']")
             prior = batch["prior"]
-            f_obs, f_prior = self.fusion(t_obs, xyz, self.prior_tokens(prior, cid), prior)
+            f_obs, f_prior = self.fusion(t_obs, xyz, self.prior_tokens(prior, cid), prior, seeds)
             model = prior + self.deform_head(f_prior) if cfg.use_deformation else prior
             if cfg.variant == "serial":
                 ref = model.detach()

@@ -13,7 +13,7 @@ from torch import nn
 
 from priorpose.errors import InvalidInputError
 from priorpose.models.image_encoders import ImageEncoder, sample_point_features
-from priorpose.models.pointnet2 import PointNet2Encoder
+from priorpose.models.pointnet2 import GeometryRouting, PointNet2Encoder
 
 __all__ = ["coordinate_mlp", "ObservationTokenizer", "PriorTokenizer"]
 
@@ -44,10 +44,11 @@ class ObservationTokenizer(nn.Module):
         self.pos = coordinate_mlp(pos_channels)
         self.proj = nn.Linear(geometry.out_channels + image.out_channels + pos_channels, dim)
 
-    def forward(self, xyz: torch.Tensor, crop: torch.Tensor, crop_index: torch.Tensor) -> torch.Tensor:
+    def forward(self, xyz: torch.Tensor, crop: torch.Tensor, crop_index: torch.Tensor,
+                routing: GeometryRouting | None = None) -> torch.Tensor:
         """``xyz`` ``(B, N, 3)`` normalized points, ``crop`` ``(B, 3, S, S)`` in [0, 1],
-        ``crop_index`` ``(B, N)`` -> ``(B, N, D)``."""
-        f_geo = self.geometry(xyz)
+        ``crop_index`` ``(B, N)``, ``routing`` of ``xyz`` (None: computed) -> ``(B, N, D)``."""
+        f_geo = self.geometry(xyz, routing)
         f_img = sample_point_features(self.image(crop), crop_index, crop.shape[-1])
         return self.proj(torch.cat([f_geo, f_img, self.pos(xyz)], -1))
 

@@ -266,10 +266,12 @@ class SeededTransformer(nn.Module):
         return build_routing(obs_xyz, prior_xyz, self.n_obs_seeds, self.n_prior_seeds, self.knn_k)
 
     def forward(self, obs_tokens: torch.Tensor, obs_xyz: torch.Tensor,
-                prior_tokens: torch.Tensor | None = None, prior_xyz: torch.Tensor | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor | None]:
+                prior_tokens: torch.Tensor | None = None, prior_xyz: torch.Tensor | None = None,
+                routing: SeedRouting | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """See the module docstring; ``routing``: :meth:`routing` of these coordinates (None
+        computes it)."""
         N = obs_tokens.shape[1]
-        r = self.routing(obs_xyz, prior_xyz)
+        r = routing if routing is not None else self.routing(obs_xyz, prior_xyz)
         tokens = obs_tokens if prior_tokens is None else torch.cat([obs_tokens, prior_tokens], 1)
         seed_idx = r.seed_obs if r.seed_prior is None else torch.cat([r.seed_obs, r.seed_prior + N], 1)
         bias = routing_bias(r, self.gamma, self.use_geo_gate).to(tokens.dtype)
@@ -313,8 +315,9 @@ class DenseTransformer(nn.Module):
         self.norm_out = nn.LayerNorm(dim)
 
     def forward(self, obs_tokens: torch.Tensor, obs_xyz: torch.Tensor,
-                prior_tokens: torch.Tensor | None = None, prior_xyz: torch.Tensor | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor | None]:
+                prior_tokens: torch.Tensor | None = None, prior_xyz: torch.Tensor | None = None,
+                routing: None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """See the module docstring (dense fusion has no routing: ``routing`` must be None)."""
         N = obs_tokens.shape[1]
         tokens = obs_tokens if prior_tokens is None else torch.cat([obs_tokens, prior_tokens], 1)
         for block in self.blocks:
