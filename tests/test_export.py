@@ -180,3 +180,20 @@ def test_export_command_refuses_a_model_without_network(capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "backend 'geometric', which has no network" in err and "'priorpose'" in err
+
+
+def test_bench_runtimes_times_both_runtimes(net, onnx_b1, onnx_b3, tmp_path):
+    from priorpose.deploy import bench_runtimes, network_estimator
+    from priorpose.train.checkpoint import save_weights
+
+    ckpt = save_weights(tmp_path / "tiny.safetensors", net.state_dict(), {"model": CFG.to_dict()})
+    est = network_estimator(ckpt)
+    assert isinstance(est.backend, NeuralBackend) and est.backend.net.cfg == CFG
+    K = CameraIntrinsics(577.5 / 4, 577.5 / 4, 319.5 / 4, 239.5 / 4, 160, 120)
+    frames = rendered_frames(1, seed=5, camera=K)
+    rows = bench_runtimes(ckpt, {1: onnx_b1, 3: onnx_b3}, batches=(1, 3), threads=1, repeats=1,
+                          frames=frames)
+    got = {(r["what"], r["runtime"], r["batch"]) for r in rows}
+    assert got == {("network", rt, b) for rt in ("torch", "onnxruntime") for b in (1, 3)} | {
+        ("predict", rt, "frame") for rt in ("torch", "onnxruntime")}
+    assert all(r["ms"] > 0 and r["ms_per_object"] > 0 for r in rows)

@@ -55,6 +55,15 @@ def test_gather_and_interpolate_match_reference(clouds):
                           ops.three_nn_interpolate_reference(a, b, feats), atol=1e-10)
 
 
+def test_interpolation_from_given_neighbours_is_the_same(clouds):
+    """The idx= form (the network fed its routing, docs/deploy.md) equals the search form."""
+    a, b = clouds
+    feats = torch.randn(3, 25, 4, dtype=torch.float64)
+    _, idx = ops.knn(a, b, 3)
+    assert torch.equal(ops.three_nn_interpolate(a, b, feats, idx=idx),
+                       ops.three_nn_interpolate(a, b, feats))
+
+
 def test_interpolation_is_exact_on_known_points(clouds):
     _, b = clouds
     feats = torch.randn(3, 25, 2, dtype=torch.float64)
