@@ -250,18 +250,20 @@ def bench_runtimes(model: str | Path = "priorpose", onnx_files: dict[int, Path] 
     Args:
         model: the model (module docstring).
         onnx_files: batch size -> its ONNX export; missing batches are exported into
-            ``workdir`` (a temporary folder by default; about a minute each).
+            ``workdir`` (a temporary folder by default) first, untimed.
         batches: batch sizes of the network-alone rows (real objects of ``frames``, repeated
             to fill a batch).
         threads: torch and onnxruntime intra-op threads.
-        repeats: timed calls per row (after 2 untimed ones).
-        frames: frames with detections (default: four rendered frames); ``predict`` rows run
-            every frame once per repeat and report ms per object, with the estimator of
-            ``model`` less its segmenter, classifier and refiner, i.e. the backend's work
-            (observation extraction, network, Umeyama fit) plus the estimator's own.
+        repeats: timed calls per network row (after 2 untimed ones); the ``predict`` rows time
+            ``max(1, repeats // 4)`` passes over all frames (after 1 untimed pass).
+        frames: frames with detections (default: four rendered frames). ``predict`` runs the
+            estimator of ``model`` less its segmenter, classifier and refiner: observation
+            extraction, the network, the Umeyama fit and the estimator's own checks.
 
     Returns:
-        Rows ``{what, runtime, batch, ms, ms_per_object}``.
+        Rows ``{what, runtime, batch, ms, ms_per_object}``: ``ms`` per network call, or per
+        pass over the frames for ``predict`` (``batch`` ``"frame"``: each frame's objects go
+        to the backend together).
     """
     import tempfile
 
@@ -271,8 +273,7 @@ def bench_runtimes(model: str | Path = "priorpose", onnx_files: dict[int, Path] 
     est = network_estimator(model)
     backend = est.backend
     assert isinstance(backend, NeuralBackend)
-    objs = [b for b in observation_batches(est, frames)]
-    flat = [b.subset([i]) for b in objs for i in range(len(b))]
+    flat = [b.subset([i]) for b in observation_batches(est, frames) for i in range(len(b))]
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         files = dict(onnx_files or {})
         for B in sorted(set(batches) | {1}):
