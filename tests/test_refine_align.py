@@ -169,3 +169,38 @@ def test_the_registered_preset_runs_end_to_end():
     assert pose.extras["refine"]["ms"] > 0
     r, t = pose_error(pose.sRT, _gt_pose(obj).sRT, symmetric=not obj.handle_visible)
     assert t < 5.0
+
+
+def test_mask_points_are_a_deterministic_voxel_average_of_the_mask():
+    from priorpose.refine.align import mask_points
+
+    scene, obj = _scene_object("laptop")
+    mask = scene.instance_mask == obj.instance_id
+    pts = mask_points(scene.frame, mask, 400)
+    assert 100 < len(pts) <= 400
+    np.testing.assert_array_equal(pts, mask_points(scene.frame, mask, 400))
+    vs, us = np.nonzero(mask & scene.frame.valid_depth)
+    every = scene.frame.intrinsics.backproject(us, vs, scene.frame.depth[vs, us])
+    # voxel means stay inside the object's box, and the few-pixel case returns every pixel
+    assert np.all(pts >= every.min(0) - 1e-9) and np.all(pts <= every.max(0) + 1e-9)
+    assert len(mask_points(scene.frame, mask, 10 ** 6)) == len(every)
+
+
+def test_observed_mask_makes_the_refinement_independent_of_the_point_sample():
+    """With ``observed: mask`` the registration reads the mask's pixels, so two different
+    point samples of the same object refine the same input pose to the same pose (up to
+    Open3D's non-bitwise ICP sums); with the default ``sample`` they may differ."""
+    scene, obj = _scene_object("mug")
+    a = _batch(scene, obj)
+    frame = scene.frame
+    other = extract_observation(frame.color, frame.depth, frame.intrinsics,
+                                a.detections[0].mask, n_points=1024,
+                                rng=np.random.default_rng(7))
+    b = ObservationBatch(frame, a.detections, [other], a.categories, a.priors)
+    start = _turned(_gt_pose(obj), 20.0, tilt_deg=5.0)
+    refiner = AlignRefiner(AlignConfig(observed="mask"))
+    pa, pb = refiner.refine(a, [start.copy()])[0], refiner.refine(b, [start.copy()])[0]
+    r_err, t_err = pose_error(pa.sRT, pb.sRT, symmetric=False)
+    assert r_err < 0.05 and t_err < 0.01, (r_err, t_err)
+    with pytest.raises(ConfigError, match="observed"):
+        AlignConfig(observed="all")

@@ -62,7 +62,27 @@ from priorpose.refine.shape_fit import (
 )
 from priorpose.refine.support_plane import estimate_support_plane
 
-__all__ = ["AlignRefiner", "AlignConfig", "rotation_uncertainty_deg"]
+__all__ = ["AlignRefiner", "AlignConfig", "rotation_uncertainty_deg", "mask_points"]
+
+
+def mask_points(frame: RGBDFrame, mask: np.ndarray, max_points: int) -> np.ndarray:
+    """``(K, 3)`` camera-frame points (m) of every valid depth pixel in ``mask``, averaged on
+    a voxel grid whose cell grows until at most ``max_points`` cells remain (deterministic)."""
+    vs, us = np.nonzero(mask & frame.valid_depth)
+    pts = frame.intrinsics.backproject(us, vs, frame.depth[vs, us]).astype(np.float64)
+    if len(pts) <= max_points:
+        return pts
+    lo = pts.min(0)
+    extent = float(np.ptp(pts, axis=0).max())
+    cell = extent / np.sqrt(max_points)  # a depth image is a surface: ~ (extent / cell)^2
+    while True:
+        keys = np.floor((pts - lo) / cell).astype(np.int64)
+        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        if len(counts) <= max_points:
+            sums = np.zeros((len(counts), 3))
+            np.add.at(sums, inverse.reshape(-1), pts)
+            return sums / counts[:, None]
+        cell *= 1.15
 
 
 @dataclass(frozen=True)
@@ -92,6 +112,9 @@ class AlignConfig:
         icp_distances, icp_iterations, score_distance, rmse_weight, free_space_weight: the
             registration and score (``ShapeFitConfig``); the search starts finer than the
             geometric backend's since it starts near the answer.
+        observed: the points registered: ``"sample"`` (the backend's point sample, as the
+            network saw it) or ``"mask"`` (every valid depth pixel of the mask, on a voxel grid
+            sized to about ``max_points``: independent of the sample).
         max_points, min_points, outlier_neighbors, outlier_std_ratio: observed-point cleaning.
         workers: objects refined in parallel threads (Open3D releases the GIL in ICP).
     """
@@ -114,6 +137,7 @@ class AlignConfig:
     score_distance: float = 0.04
     rmse_weight: float = 0.5
     free_space_weight: float = 1.0
+    observed: str = "sample"
     max_points: int = 600
     min_points: int = 30
     outlier_neighbors: int = 20
@@ -124,6 +148,9 @@ class AlignConfig:
         if self.measure not in ("none", "size", "box"):
             raise ConfigError(f"measure {self.measure!r} is not valid. Valid: "
                               "['none', 'size', 'box']")
+        if self.observed not in ("sample", "mask"):
+            raise ConfigError(f"observed {self.observed!r} is not valid. Valid: "
+                              "['sample', 'mask']")
         if self.shape not in ("auto", "prior"):
             raise ConfigError(f"shape {self.shape!r} is not valid. Valid: ['auto', 'prior']")
         for key in ("n_local", "n_full", "workers"):
@@ -178,8 +205,11 @@ class AlignRefiner(Refiner):
             t0 = time.perf_counter()
             pose = poses[i]
             try:
+                observed = (batch.observations[i].points if self.config.observed == "sample"
+                            else mask_points(batch.frame, batch.detections[i].mask,
+                                             self.config.max_points))
                 new_pose, info = self._refine_one(
-                    batch.frame, batch.detections[i], batch.observations[i].points, pose,
+                    batch.frame, batch.detections[i], observed, pose,
                     batch.priors[i] if i < len(batch.priors) else None)
             except Exception as e:  # a refiner must never turn a pose into an error
                 new_pose, info = pose, {"accepted": False,
