@@ -266,3 +266,39 @@ def test_eval_on_saved_mask_rcnn_detections(tmp_path):
     with pytest.raises(ConfigError, match="cannot be combined"):
         run_dataset(tmp_path, "priorpose", None, "Real/test", detections=res,
                     mask_perturb="erode:1")
+
+
+def test_eval_with_detections_scores_only_the_labelled_frames(tmp_path, capsys):
+    """SPD's test lists hold the labelled frames only: a frame without ``_label.pkl`` (no valid
+    instance) is not evaluated, so its detections are not false positives; the report says so,
+    and says which masks were used (``--subset`` names the subset)."""
+    import json
+
+    from priorpose.cli import main
+    from priorpose.eval.runner import run_dataset
+
+    rendered, d = _real_like(tmp_path)
+    objs = rendered.objects[:2]
+    (d / "0000_label.pkl").write_bytes(pickle.dumps(_spd_label(objs, True), protocol=2))
+    for suffix in ("color.png", "depth.png", "mask.png", "coord.png", "meta.txt"):
+        (d / f"0001_{suffix}").write_bytes((d / f"0000_{suffix}").read_bytes())  # no label
+    rendered.frame.intrinsics.save(tmp_path / "intrinsics.json")
+    res = tmp_path / "results" / "mrcnn_results" / "real_test"
+    res.mkdir(parents=True)
+    masks = np.stack([rendered.instance_mask == 2, rendered.instance_mask == 1], -1)
+    det = {"class_ids": np.array([2, 6], np.int32), "scores": np.array([0.8, 0.9], np.float32),
+           "masks": masks, "rois": np.zeros((2, 4), np.int32)}
+    for stem in ("0000", "0001"):
+        (res / f"results_test_scene_1_{stem}.pkl").write_bytes(pickle.dumps(det, protocol=2))
+    run = run_dataset(tmp_path, "priorpose", None, "Real/test", progress=False, detections=res)
+    assert [r.image_id for r in run.records] == ["scene_1/0000"]
+    assert run.masks == {"kind": "detections", "source": str(res), "frames": 1,
+                         "frames_without_label": 1}
+    assert main(["eval", "--data", str(tmp_path), "--subset", "Real/test", "--config",
+                 "priorpose", "--detections", str(res), "--out", str(tmp_path / "rep")]) == 0
+    out = capsys.readouterr().out
+    assert f"masks: saved detections from {res}; 1 frames, 1 frames without a label skipped" in out
+    m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert m["masks"]["frames_without_label"] == 1 and sum(m["n_pred"].values()) == 2
+    gt = run_dataset(tmp_path, "priorpose", None, "Real/test", progress=False)
+    assert gt.masks["kind"] == "ground truth" and gt.masks["frames"] == 2

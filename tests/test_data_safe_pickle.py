@@ -64,3 +64,14 @@ def test_dump_is_atomic_and_readable(tmp_path):
     safe_pickle.dump({"k": np.ones(3)}, p)
     assert safe_pickle.load(p)["k"].sum() == 3
     assert [f.name for f in p.parent.iterdir()] == ["x.pkl"]
+
+
+def test_dump_gives_the_usual_permissions(tmp_path):
+    """Labels and model pickles of a shared dataset folder must be readable by its other
+    users: not the 0600 of the temporary file they are renamed from."""
+    old = os.umask(0o022)
+    try:
+        safe_pickle.dump({"k": 1}, tmp_path / "label.pkl")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "label.pkl").stat().st_mode & 0o777 == 0o644

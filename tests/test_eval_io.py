@@ -87,3 +87,43 @@ def test_report_and_cli(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "exact" in out and "camera" in out
     assert (tmp_path / "cli" / "curves.png").is_file()
+
+
+def test_present_class_mean_beside_the_official_mean(tmp_path):
+    """A subset of the categories (here camera and mug): the official mean averages over all
+    six (absent classes count 0), the present mean over the two; both are in the table and
+    in metrics.json."""
+    from priorpose.eval import format_table, metrics_dict
+
+    result = evaluate(_records())
+    assert result.present_categories == ("camera", "mug")
+    present = result.present_mean()
+    for name, v in present.items():
+        assert v == pytest.approx(np.mean([result.headline(c)[name] for c in ("camera", "mug")]))
+    assert present["10deg5cm"] == pytest.approx(100.0)
+    assert result.headline()["10deg5cm"] == pytest.approx(100.0 * 2 / 6)
+    table = format_table(result, "masks: ground truth")
+    lines = table.splitlines()
+    assert lines[0] == "masks: ground truth"
+    row_all = next(x for x in lines if x.startswith("mean (all 6)"))
+    row_present = next(x for x in lines if x.startswith("mean (2 with GT)"))
+    assert row_all.split()[-2] == "33.3" and row_present.split()[-2] == "100.0"
+    m = metrics_dict(result)
+    assert m["present_classes"] == ["camera", "mug"]
+    assert m["mAP_present_classes"]["10deg5cm"] == pytest.approx(100.0)
+    paths = write_report(result, tmp_path / "rep", evaluate(_records(), iou="exact"),
+                         {"masks": {"kind": "ground truth"}}, "masks: ground truth")
+    saved = json.loads(paths["metrics"].read_text())
+    assert saved["masks"] == {"kind": "ground truth"}
+    assert saved["iou_exact"]["mAP_present_classes"]["10deg5cm"] == pytest.approx(100.0)
+    assert paths["table"].read_text().startswith("masks: ground truth\n")
+
+
+def test_cli_results_report_which_masks(tmp_path, capsys):
+    from priorpose.cli import main
+
+    write_results(_records(), tmp_path / "res")
+    assert main(["eval", "--results", str(tmp_path / "res"), "--out", str(tmp_path / "r")]) == 0
+    assert capsys.readouterr().out.startswith(f"masks: as in the results files ({tmp_path / 'res'})")
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert m["masks"] == {"kind": "as in the results files", "source": str(tmp_path / "res")}

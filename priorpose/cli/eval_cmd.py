@@ -1,9 +1,14 @@
 """``priorpose eval``: score saved NOCS results, or run an estimator over a NOCS-format dataset.
 
     priorpose eval --results FILE_OR_DIR [--iou official|exact] [--out REPORT_DIR]
-    priorpose eval --data DIR --config CFG [--checkpoint C] [--out DIR] [--split test]
+    priorpose eval --data DIR --config CFG [--checkpoint C] [--out DIR] [--subset test]
                    [--limit N] [--iou official|exact] [--bins NAME:EDGES ...]
                    [--detections results/mrcnn_results/real_test]
+
+The table header and metrics.json ("masks") say which masks the estimator ran on: the
+dataset's ground-truth masks, or the saved detections of --detections. Both means are given:
+over the whole class table (the official six-class mean for NOCS) and over the classes with
+ground truth.
 
 ``--bins visibility:0,0.4,0.7,1.01`` / ``--bins distance:0,0.6,0.8,10`` (repeatable, with
 --data) also score the objects split by visible fraction or camera distance (m), bins
@@ -35,7 +40,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     src.add_argument("--data", type=Path, help="a NOCS-format dataset root to run a model on")
     p.add_argument("--config", help="estimator config (with --data)")
     p.add_argument("--checkpoint", type=Path, default=None, help="model checkpoint (with --data)")
-    p.add_argument("--split", default="test", help="dataset subset (with --data; default test)")
+    p.add_argument("--subset", "--split", dest="split", default="test",
+                   help="dataset subset (with --data), e.g. Real/test, CAMERA/val or test "
+                        "(default test)")
     p.add_argument("--limit", type=int, default=None, help="evaluate only the first N frames")
     p.add_argument("--iou", choices=["official", "exact"], default="official",
                    help="3D IoU variant (default: official, the published numbers' quirk)")
@@ -79,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
     from priorpose.eval import evaluate, format_table, read_results, write_report, write_results
     from priorpose.eval.difficulty import parse_bins
     from priorpose.eval.results_io import results_categories
+    from priorpose.eval.runner import masks_line
 
     timings: dict = {}
     binnings = [parse_bins(spec) for spec in (getattr(args, "bins", None) or [])]
@@ -91,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
                               "dataset's masks, poses and models), not --results")
         records = read_results(args.results)
         categories = results_categories(args.results)
+        masks = {"kind": "as in the results files", "source": str(args.results)}
     else:
         if args.config is None:
             raise ConfigError("--data needs --config CFG (and usually --checkpoint C)")
@@ -102,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
                            overrides=parse_overrides(args.overrides),
                            detections=args.detections)
         records, attributes, categories = run_.records, run_.attributes, run_.categories
+        masks = dict(run_.masks or {})
         timings = {"ms_per_object": run_.ms_per_object, "objects": run_.objects}
         if args.out is not None:
             write_results(records, Path(args.out) / "results", categories)
@@ -110,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
     result = evaluate(records, iou=args.iou, categories=categories)
     companion = evaluate(records, iou="exact" if args.iou == "official" else "official",
                          categories=categories)
-    print(format_table(result))
+    header = masks_line(masks)
+    print(format_table(result, header))
     print()
     print(format_table(companion))
     if timings:
@@ -119,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     bins_json = (_print_bins(records, binnings, attributes, args.iou, categories)
                  if binnings else None)
     if args.out is not None:
-        paths = write_report(result, args.out, companion, timings)
+        paths = write_report(result, args.out, companion, {**timings, "masks": masks}, header)
         names = [p.name for p in paths.values()]
         if bins_json is not None:
             import json

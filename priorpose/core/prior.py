@@ -15,6 +15,7 @@ from typing import Literal
 import numpy as np
 
 from priorpose.checks import check_shape
+from priorpose.core.files import make_readable
 from priorpose.errors import InvalidInputError, UnknownCategoryError
 
 __all__ = [
@@ -186,6 +187,7 @@ class CategoryPrior:
                                           else [np.nan, np.nan], dtype=np.float64),
                     format_version=np.array(1),
                 )
+            make_readable(tmp)
             os.replace(tmp, path)
         finally:
             if os.path.exists(tmp):

@@ -30,10 +30,11 @@ Convention: ``p_cam = scale * R @ p_nocs + t`` with ``scale`` the label's NOCS-t
 metric size ``= scale * size_nocs``. For synthetic data ``scale = ||size||`` exactly; for the
 real models (box diagonal about, not exactly, 1) the two differ by under a percent.
 
-Without a label file (CAMERA/REAL *train* before the SPD preprocessing) the objects come from
-``meta.txt`` and the mask only, with ``rotation`` etc. None, unless ``read_frame(...,
-fit_missing_poses=True)`` estimates them by a similarity fit of the coord map to the depth
-(what SPD does for CAMERA train; the SPD mug re-centring with ``mug_meta.pkl`` is not applied).
+Without a label file (the official release before ``priorpose prepare nocs``,
+:mod:`priorpose.data.nocs_prepare`, or SPD's preprocessing) the objects come from ``meta.txt``
+and the mask only, with ``rotation`` etc. None, unless ``read_frame(...,
+fit_missing_poses=True)`` estimates them on the fly by the NOCS alignment of the coord map to
+the depth (without SPD's rejection rules and mug re-centring, which ``prepare nocs`` applies).
 
 Every pickle is read with :mod:`priorpose.data.safe_pickle`.
 """
@@ -54,6 +55,7 @@ from PIL import Image
 
 from priorpose.core.camera import CameraIntrinsics
 from priorpose.core.detection import Detection
+from priorpose.core.files import make_readable
 from priorpose.core.frame import RGBDFrame, decode_encoded_depth
 from priorpose.core.images import as_rgb, read_image
 from priorpose.core.prior import NOCS_CATEGORIES
@@ -527,8 +529,15 @@ def _model_points(prefix: Path, subset: str, model_id: str) -> np.ndarray | None
         return np.load(single, allow_pickle=False).astype(np.float32)
     parts = [p.lower() for p in subset.split("/")]
     preferred = []
+    # the CAMERA/Real folder and split on the frame's path: camera_val.pkl, real_test.pkl
+    # (also when a dataset root is the subset folder itself, e.g. data/NOCS/CAMERA/train)
+    path_parts = [q.lower() for q in prefix.parts]
+    for i in range(len(path_parts) - 3, -1, -1):
+        if path_parts[i] in ("camera", "real"):
+            preferred.append(mdir / f"{path_parts[i]}_{path_parts[i + 1]}.pkl")
+            break
     if len(parts) >= 2:
-        preferred.append(mdir / f"{parts[-2]}_{parts[-1]}.pkl")  # camera_val.pkl, real_test.pkl
+        preferred.append(mdir / f"{parts[-2]}_{parts[-1]}.pkl")
     preferred.append(mdir / f"{parts[-1]}.pkl")  # synthetic: test.pkl
     candidates = [p for p in preferred if p.is_file()]
     if not candidates:
@@ -591,16 +600,21 @@ def _read_detections(path: Path, shape: tuple[int, int],
     return dets
 
 
-def _fit_pose(nocs: np.ndarray, depth: np.ndarray, mask: np.ndarray, cam: CameraIntrinsics):
-    from priorpose.geometry.similarity import umeyama
+def _fit_pose(nocs: np.ndarray, depth: np.ndarray, mask: np.ndarray, cam: CameraIntrinsics,
+              seed: int = 0):
+    """The NOCS alignment of one instance (RANSAC similarity of its coord map to its depth
+    points, :func:`~priorpose.geometry.similarity.ransac_umeyama`), or None."""
+    from priorpose.geometry.similarity import ransac_umeyama
 
     valid = mask & np.isfinite(depth) & (depth > 0) & np.all(np.isfinite(nocs), -1)
     vs, us = np.nonzero(valid)
     if vs.size < 16:
         return None
     pts = cam.backproject(us, vs, depth[vs, us])
-    fit = umeyama(nocs[vs, us].astype(np.float64), pts)
-    return fit.R, fit.t, float(fit.s)
+    fit = ransac_umeyama(nocs[vs, us].astype(np.float64), pts, np.random.default_rng(seed))
+    if fit is None:
+        return None
+    return fit.transform.R, fit.transform.t, float(fit.transform.s)
 
 
 def read_frame(
@@ -614,8 +628,9 @@ def read_frame(
         with_models: attach each object's canonical model points when an ``obj_models``
             folder with its model is found. Whatever its value, a label without ``size`` /
             ``sizes`` (SPD's train labels) gets the NOCS size from the model's extents.
-        fit_missing_poses: for frames without ``_label.pkl``, estimate each object's pose by a
-            similarity fit (Umeyama) of its coord-map NOCS to its depth points.
+        fit_missing_poses: for frames without ``_label.pkl``, estimate each object's pose by
+            the NOCS alignment (RANSAC over Umeyama) of its coord-map NOCS to its depth
+            points; ``priorpose prepare nocs`` writes the labels with all of SPD's rules.
         with_coord: decode ``coord.png`` into ``nocs_map`` (about a third of the read time;
             training computes NOCS labels from the poses and turns it off). Implied by
             ``fit_missing_poses``.
@@ -770,6 +785,7 @@ def _atomic(path: Path, write) -> None:
     os.close(fd)
     try:
         write(tmp)
+        make_readable(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

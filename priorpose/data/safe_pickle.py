@@ -22,6 +22,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from priorpose.core.files import make_readable
 from priorpose.errors import DatasetError, UnsafePickleError
 
 __all__ = ["load", "loads", "dump", "ALLOWED_GLOBALS"]
@@ -90,13 +91,15 @@ def load(path: str | Path) -> Any:
 
 
 def dump(obj: Any, path: str | Path) -> None:
-    """Pickle ``obj`` to ``path`` atomically (a temp file in the same folder, then rename)."""
+    """Pickle ``obj`` to ``path`` atomically (a temp file in the same folder, then rename),
+    with the usual permissions (:func:`~priorpose.core.files.make_readable`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             pickle.dump(obj, f, protocol=4)
+        make_readable(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -393,18 +393,10 @@ class BinResult:
     result: EvalResult
 
     def present_mean(self) -> dict[str, float | None]:
-        """Headline mAP (%) averaged over the classes with GT in the bin (None if none).
-
-        Unlike :meth:`EvalResult.headline`, whose official mean counts a class without GT as
-        AP 0, so that a bin without, say, mugs would be pulled down by a sixth.
-        """
-        present = [c for c in self.result.categories if self.result.n_gt.get(c, 0) > 0]
-        rows = [self.result.headline(c) for c in present]
-        out: dict[str, float | None] = {}
-        for name in self.result.headline():
-            vals = [r[name] for r in rows if r[name] is not None]
-            out[name] = float(np.mean(vals)) if vals else None
-        return out
+        """Headline mAP (%) averaged over the classes with GT in the bin (None if none):
+        :meth:`EvalResult.present_mean`, since the official mean would count a class absent
+        from the bin as AP 0."""
+        return self.result.present_mean()
 
 
 def evaluate_bins(

@@ -152,6 +152,26 @@ class EvalResult:
         """``{category or "mean": headline}`` for the classes and their mean."""
         return {c: self.headline(c) for c in (*self.categories, "mean")}
 
+    @property
+    def present_categories(self) -> tuple[str, ...]:
+        """The classes with ground truth, in class-table order."""
+        return tuple(c for c in self.categories if self.n_gt.get(c, 0) > 0)
+
+    def present_mean(self) -> dict[str, float | None]:
+        """Headline mAP (%) averaged over :attr:`present_categories` (None if there are none).
+
+        The official mean (:meth:`headline`, row ``"mean"``) averages over the whole class
+        table, a class without ground truth counting as AP 0: on a subset of the categories
+        (a SynthNOCS split of some classes, one class's frames) it is pulled down by each
+        absent class. Both are reported side by side.
+        """
+        rows = [self.headline(c) for c in self.present_categories]
+        out: dict[str, float | None] = {}
+        for name in HEADLINE_METRICS:
+            vals = [r[name] for r in rows if r[name] is not None]
+            out[name] = float(np.mean(vals)) if vals else None
+        return out
+
 
 def _class_iou_matrix(
     rec: EvalRecord, pi: np.ndarray, gi: np.ndarray, symmetric: np.ndarray, iou: IouVariant

@@ -24,6 +24,8 @@ def metrics_dict(result: EvalResult) -> dict:
     return {
         "iou_variant": result.iou_variant,
         "mAP": {k: _num(v) for k, v in result.headline().items()},
+        "mAP_present_classes": {k: _num(v) for k, v in result.present_mean().items()},
+        "present_classes": list(result.present_categories),
         "per_class": {c: {k: _num(v) for k, v in m.items()} for c, m in result.per_class().items()},
         "n_gt": result.n_gt,
         "n_pred": result.n_pred,
@@ -43,17 +45,31 @@ def metrics_dict(result: EvalResult) -> dict:
     }
 
 
-def format_table(result: EvalResult) -> str:
-    """A fixed-width table of the headline metrics (mAP %) per class and their mean."""
+def format_table(result: EvalResult, header: str | None = None) -> str:
+    """A fixed-width table of the headline metrics (mAP %) per class and two means: the
+    official one over the whole class table (a class without GT counts as AP 0) and the one
+    over the classes with GT (:meth:`EvalResult.present_mean`). ``header``: lines printed
+    above the table (e.g. which masks were used)."""
     label = "official (NOCS quirk)" if result.iou_variant == "official" else "exact AABB"
     names = list(HEADLINE_METRICS)
-    w = max(8, *(len(c) + 1 for c in result.categories))
+    n_all, present = len(result.categories), result.present_categories
+    mean_all = f"mean (all {n_all})"
+    mean_present = f"mean ({len(present)} with GT)"
+    w = max(8, len(mean_all) + 1, len(mean_present) + 1, *(len(c) + 1 for c in result.categories))
     head = f"{'class':<{w}}" + "".join(f"{n:>10}" for n in names) + f"{'n_gt':>7}"
-    lines = [f"NOCS mAP (%), 3D IoU: {label}", head, "-" * len(head)]
-    for cat, metrics in result.per_class().items():
+    lines = [*(header.splitlines() if header else []),
+             f"NOCS mAP (%), 3D IoU: {label}", head, "-" * len(head)]
+
+    def row(name: str, metrics: dict[str, float | None], n: int) -> str:
         cells = "".join("       n/a" if v is None else f"{v:>10.1f}" for v in metrics.values())
-        n = sum(result.n_gt.values()) if cat == "mean" else result.n_gt[cat]
-        lines.append(f"{cat:<{w}}{cells}{n:>7}")
+        return f"{name:<{w}}{cells}{n:>7}"
+
+    for cat, metrics in result.per_class().items():
+        if cat != "mean":
+            lines.append(row(cat, metrics, result.n_gt[cat]))
+    n_gt = sum(result.n_gt.values())
+    lines.append(row(mean_all, result.headline(), n_gt))
+    lines.append(row(mean_present, result.present_mean(), n_gt))
     lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines)
 
@@ -106,23 +122,26 @@ def write_objects_csv(result: EvalResult, path: str | Path) -> Path:
 
 
 def write_report(result: EvalResult, out_dir: str | Path, companion: EvalResult | None = None,
-                 extra: dict | None = None) -> dict[str, Path]:
+                 extra: dict | None = None, header: str | None = None) -> dict[str, Path]:
     """Write ``metrics.json``, ``table.txt``, ``curves.png``, ``objects.csv`` into ``out_dir``.
 
     Args:
         result: the main evaluation (its IoU variant labels the tables and curves).
         companion: the same records scored with the other IoU variant; its metrics go into
             ``metrics.json`` under ``"iou_<variant>"`` and its table below the main one.
-        extra: more JSON-ready entries for ``metrics.json`` (e.g. timings).
+        extra: more JSON-ready entries for ``metrics.json`` (e.g. timings, the masks used).
+        header: lines above the main table in ``table.txt`` (:func:`format_table`).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"metrics": out / "metrics.json", "table": out / "table.txt"}
     metrics = metrics_dict(result)
-    table = format_table(result)
+    table = format_table(result, header)
     if companion is not None:
         comp = metrics_dict(companion)
-        metrics[f"iou_{companion.iou_variant}"] = {"mAP": comp["mAP"], "per_class": comp["per_class"]}
+        metrics[f"iou_{companion.iou_variant}"] = {
+            "mAP": comp["mAP"], "mAP_present_classes": comp["mAP_present_classes"],
+            "per_class": comp["per_class"]}
         table += "\n\n" + format_table(companion)
     metrics.update(extra or {})
     paths["metrics"].write_text(json.dumps(metrics, indent=2))

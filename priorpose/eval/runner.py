@@ -3,9 +3,12 @@ the ablation study, the GPU recipe).
 
 The detections are the ground-truth instance masks and labels (the NOCS protocol's "GT masks"
 setting), or a segmenter's saved results (``detections=``: SPD-style Mask R-CNN
-``results_*.pkl``, as the published numbers use). The ground truth is every labelled instance
-(SPD's labels drop instances with too few depth pixels while their masks remain: those are
-neither estimated nor scored).
+``results_*.pkl``, as the published numbers use); :attr:`DatasetRun.masks` says which. The
+ground truth is every labelled instance (SPD's labels drop instances with too few depth pixels
+while their masks remain: those are neither estimated nor scored), and the evaluated frames
+are the labelled ones: a frame without ``_label.pkl`` is not in SPD's test lists
+(``CAMERA/val_list.txt``, ``Real/test_list.txt``), so its detections are not scored as false
+positives.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from priorpose.core.prior import NOCS_CATEGORIES
 from priorpose.errors import ConfigError, DatasetError
 from priorpose.eval.records import EvalRecord
 
-__all__ = ["DatasetRun", "run_dataset", "mask_perturbation"]
+__all__ = ["DatasetRun", "run_dataset", "mask_perturbation", "masks_line"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,6 +42,9 @@ class DatasetRun:
             record of that attribute of its GT objects (:mod:`priorpose.eval.difficulty`), and
             ``"pred_gt_index"``: per record, the ``(P,)`` GT object each prediction was made
             from. None otherwise.
+        masks: which masks the estimator ran on (JSON-ready): ``kind`` (``"ground truth"`` or
+            ``"detections"``), ``source`` (the dataset's ``_mask.png`` or the results folder),
+            ``perturbation``, ``frames`` evaluated and ``frames_without_label`` skipped.
     """
 
     records: list[EvalRecord]
@@ -46,6 +52,30 @@ class DatasetRun:
     objects: int
     attributes: dict[str, list[np.ndarray]] | None = None
     categories: tuple[str, ...] = NOCS_CATEGORIES
+    masks: dict[str, Any] | None = None
+
+    def masks_line(self) -> str:
+        """One line for the table header: which masks, from where, how many frames."""
+        return masks_line(self.masks)
+
+
+def masks_line(masks: Mapping[str, Any] | None) -> str:
+    """``masks: ...``: the :attr:`DatasetRun.masks` record (or a results file's) in words."""
+    if not masks:
+        return "masks: unknown"
+    if masks.get("kind") == "detections":
+        text = f"masks: saved detections from {masks.get('source')}"
+    elif masks.get("kind") == "ground truth":
+        text = "masks: ground-truth instance masks (the dataset's _mask.png)"
+        if masks.get("perturbation"):
+            text += f", perturbed {masks['perturbation']}"
+    else:
+        text = f"masks: {masks.get('kind')} ({masks.get('source')})"
+    if "frames" in masks:
+        text += f"; {masks['frames']} frames"
+    if masks.get("frames_without_label"):
+        text += f", {masks['frames_without_label']} frames without a label skipped"
+    return text
 
 
 def mask_perturbation(spec: str | None) -> Callable[[np.ndarray], np.ndarray]:
@@ -89,9 +119,11 @@ def run_dataset(
         overrides: top-level estimator config keys replaced (``{"outlier_factor": 2.5}``).
         detections: a folder of SPD-style segmentation results
             (``results/mrcnn_results/real_test``: ``results_*_{folder}_{XXXX}.pkl`` with
-            ``pred_class_ids``/``pred_scores``/``pred_masks``, or ``class_ids``/``scores``/
-            ``masks``): the estimator runs on those detections instead of the GT masks, and a
-            prediction's score is its detection's. Not with ``mask_perturb`` or attributes.
+            ``class_ids``/``scores``/``masks``, or ``pred_class_ids``/``pred_scores``/
+            ``pred_masks``): the estimator runs on those detections instead of the GT masks, and a
+            prediction's score is its detection's; frames without a ``_label.pkl`` are
+            skipped (counted in :attr:`DatasetRun.masks`). Not with ``mask_perturb`` or
+            attributes.
 
     Raises:
         ConfigError: the split has no frames (the message lists the subsets there are), or
@@ -126,6 +158,13 @@ def run_dataset(
     if limit is not None:
         refs = refs[:limit]
     categories = dataset_categories(refs)
+    unlabelled = 0
+    if detections is not None:  # SPD's test lists: the labelled frames only
+        labelled = [r for r in refs if r.path("label.pkl").is_file()]
+        unlabelled, refs = len(refs) - len(labelled), labelled
+    masks = ({"kind": "detections", "source": str(detections)} if detections is not None else
+             {"kind": "ground truth", "source": "_mask.png", "perturbation": mask_perturb})
+    masks.update(frames=len(refs), frames_without_label=unlabelled)
     records = []
     predict_s, n_objects = 0.0, 0
     for i, ref in enumerate(tqdm(refs, desc="eval", unit="frame", disable=not progress)):
@@ -166,4 +205,4 @@ def run_dataset(
             pred.pred_class_ids, pred.pred_sRT, pred.pred_scales, pred.pred_scores,
         ))
     return DatasetRun(records, 1000 * predict_s / max(n_objects, 1), n_objects, attributes,
-                      categories)
+                      categories, masks)

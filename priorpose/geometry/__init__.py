@@ -1,5 +1,6 @@
 """Geometry helpers shared by backends, data, evaluation and grasping (numpy, float64)."""
 
+from priorpose.geometry.pnp import PnPResult, solve_pnp
 from priorpose.geometry.pose_error import PoseError, pose_error
 from priorpose.geometry.pose_update import (
     closest_rotation_about_y,
@@ -14,7 +15,7 @@ from priorpose.geometry.rotations import (
     y_axis_angle_deg,
 )
 from priorpose.geometry.sampling import farthest_point_sampling
-from priorpose.geometry.similarity import SimilarityTransform, umeyama
+from priorpose.geometry.similarity import RansacSimilarity, SimilarityTransform, ransac_umeyama, umeyama
 
 __all__ = [
     "closest_rotation_about_y",
@@ -30,4 +31,8 @@ __all__ = [
     "y_axis_angle_deg",
     "SimilarityTransform",
     "umeyama",
+    "RansacSimilarity",
+    "ransac_umeyama",
+    "PnPResult",
+    "solve_pnp",
 ]

@@ -91,10 +91,15 @@ def find_mesh_files(paths: str | Path | Sequence[str | Path]) -> list[Path]:
     return out
 
 
-def read_triangle_mesh(path: str | Path, error: type[Exception] = InvalidInputError) -> trimesh.Trimesh:
-    """The triangle mesh in ``path`` (any format trimesh reads), or ``error`` naming the file."""
+def read_triangle_mesh(path: str | Path, error: type[Exception] = InvalidInputError,
+                       materials: bool = True) -> trimesh.Trimesh:
+    """The triangle mesh in ``path`` (any format trimesh reads), or ``error`` naming the file.
+
+    ``materials=False`` skips an OBJ's materials and textures (geometry only, faster).
+    """
     try:
-        loaded = trimesh.load(path, force="mesh")
+        kw = {} if materials else {"skip_materials": True}
+        loaded = trimesh.load(path, force="mesh", **kw)
     except Exception as e:  # trimesh raises many types for unreadable files
         raise error(f"cannot read mesh {path}: {e}") from e
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
