@@ -218,6 +218,8 @@ def test_prepare_writes_spd_labels_models_and_priors(release, prepared):
 
     refs = list_frames(out / "Real" / "train")
     assert len(refs) == 2 and refs[0].intrinsics == REAL_CAM
+    cam_refs = list_frames(out / "CAMERA" / "val")  # CAMERA frames read the composed depth
+    assert [r.depth_path.name for r in cam_refs] == ["0000_composed.png", "0001_composed.png"]
     objs = read_frame(refs[0], with_models=False, with_coord=False).labeled_objects
     assert len(objs) == 3 and all(o.size is not None for o in objs)
 
@@ -253,7 +255,12 @@ def test_prepare_resumes_and_refuses_other_settings(release, prepared, tmp_path)
 
 def test_prepare_in_parallel_writes_the_same_labels(release, prepared, tmp_path):
     rep = prepare_nocs(release.root, tmp_path / "b", subsets=["CAMERA/train"], workers=2,
-                       prior_points=16, prior_iterations=1, progress=False)
+                       prior_points=16, prior_iterations=1, progress=False,
+                       composed_depth=False)
+    from priorpose.data.nocs_format import list_frames  # SPD's depth: _depth.png
+
+    assert {r.depth_path.name for r in list_frames(tmp_path / "b")} == {"0000_depth.png",
+                                                                       "0001_depth.png"}
     assert rep.subsets["CAMERA/train"] == {**prepared[1]["subsets"]["CAMERA/train"],
                                            "labelled_this_run": 2}
     a, b = _labels(prepared[0], "CAMERA/train"), _labels(tmp_path / "b", "CAMERA/train")
@@ -275,7 +282,9 @@ def test_numpy1_pickles_of_the_release_are_read(tmp_path):
 
 def test_download_to_table_prepare_train_eval_detections(release, prepared, tmp_path, monkeypatch,
                                                           capsys):
-    """The recipe of docs/datasets.md at tiny sizes, through the CLI."""
+    """The recipe of docs/datasets.md at tiny sizes, through the CLI: ``prepare nocs`` (the
+    ``prepared`` fixture) -> ``train`` -> ``eval --detections`` (Mask R-CNN pickles) -> the same
+    numbers from ``eval --results`` on the results pickles it wrote; the GT-mask mode."""
     import torch
 
     from priorpose.cli import main
@@ -330,7 +339,6 @@ def test_download_to_table_prepare_train_eval_detections(release, prepared, tmp_
     gt = json.loads((tmp_path / "reports" / "gt" / "metrics.json").read_text())
     assert gt["masks"] == {"kind": "ground truth", "source": "_mask.png", "perturbation": None,
                            "frames": 2, "frames_without_label": 0}
-    assert os.path.isfile(tmp_path / "reports" / "gt" / "table.txt")
     assert "masks: ground-truth" in (tmp_path / "reports" / "gt" / "table.txt").read_text()
 
 

@@ -41,6 +41,9 @@ def register(subparsers: Any) -> None:
     n.add_argument("--prior-iterations", type=int, default=300,
                    help="Adam steps of each category's mean shape")
     n.add_argument("--seed", type=int, default=0)
+    n.add_argument("--no-composed-depth", dest="composed_depth", action="store_false",
+                   help="with --out: do not link camera_full_depths, so that CAMERA frames are "
+                        "read with their _depth.png (objects only) as SPD trains and evaluates")
     n.add_argument("--limit", type=int, default=None, help="only the first N frames per subset")
     n.add_argument("--quiet", action="store_true", help="no progress bars")
     n.set_defaults(func=_run_nocs)
@@ -56,7 +59,8 @@ def _run_nocs(args: argparse.Namespace) -> int:
     report = prepare_nocs(args.root, args.out, workers=args.workers, subsets=subsets,
                           nocs_results=args.nocs_results, prior_points=args.prior_points,
                           prior_iterations=args.prior_iterations, seed=args.seed,
-                          limit=args.limit, progress=not args.quiet)
+                          limit=args.limit, progress=not args.quiet,
+                          composed_depth=args.composed_depth)
     print(report.summary())
     out = args.out if args.out is not None else args.root
     print(f"report written to {Path(out) / 'prepare_nocs.json'} ({report.seconds:.1f} s)")

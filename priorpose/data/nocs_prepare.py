@@ -521,8 +521,8 @@ def _prepare_frame(job: _Job) -> dict[str, Any]:
     dropped: Counter[str] = Counter()
     extra = {"distractors": sum(1 for _, c, _ in meta if c == 0),
              "masked_not_in_meta": len([i for i in present if i not in meta_cls])}
-    max_w, max_h = FULL_IMAGE_BOX_PX[0] * W / FULL_IMAGE_BOX_PX[2], \
-        FULL_IMAGE_BOX_PX[1] * H / FULL_IMAGE_BOX_PX[3]
+    box_w, box_h, full_w, full_h = FULL_IMAGE_BOX_PX
+    max_w, max_h = box_w * W / full_w, box_h * H / full_h
     valid_depth = depth > 0
     kept: list[tuple[int, int, str, np.ndarray, np.ndarray, np.ndarray]] = []
     for inst_id, cls_id, model_id in meta:
@@ -549,13 +549,25 @@ def _prepare_frame(job: _Job) -> dict[str, Any]:
         if model_id not in tables.sizes.get(spec.models, {}):
             dropped[f"model not in obj_models/{spec.models}"] += 1
             continue
+        if NOCS_CATEGORIES[cls_id - 1] == "mug" and model_id not in tables.mugs:
+            dropped["mug without its re-centring (obj_models/mug_meta.pkl)"] += 1
+            continue
         if spec.pose == "pnp" and model_id not in tables.real_scale:
             dropped[f"no extents obj_models/{spec.mesh_folder}/<model>.txt (PnP scale)"] += 1
             continue
         kept.append((inst_id, cls_id, model_id, inst, valid, box))
     if not kept:
         return _rejected(job, "no valid instance", "", dropped=dict(dropped), **extra)
+    try:
+        return _label_frame(job, spec, tables, kept, nocs, depth, nocs_order, dropped, extra)
+    except (PriorPoseError, ValueError, np.linalg.LinAlgError) as e:  # a degenerate fit
+        return _rejected(job, "pose fit error", f"{type(e).__name__}: {e}", **extra)
 
+
+def _label_frame(job: _Job, spec: SubsetSpec, tables: _Tables, kept: list, nocs: np.ndarray,
+                 depth: np.ndarray, nocs_order: list[int], dropped: Counter[str],
+                 extra: dict[str, Any]) -> dict[str, Any]:
+    """The poses, the SPD label and its file of a frame's kept instances; the outcome."""
     # poses: (s, R, t) in the original NOCS frame of each kept instance
     poses: list[tuple[float, np.ndarray, np.ndarray]] = []
     sources: Counter[str] = Counter()
@@ -815,9 +827,10 @@ def _existing_label(job: _Job, label: Path) -> dict[str, Any]:
                                          if 1 <= c <= len(NOCS_CATEGORIES)))}
 
 
-def _link_shared(root: Path, out: Path) -> None:
-    """The mirror's shared files: composed depths and camera/class tables."""
-    if (root / "camera_full_depths").is_dir() and not (out / "camera_full_depths").exists():
+def _link_shared(root: Path, out: Path, composed_depth: bool = True) -> None:
+    """The mirror's shared files: composed depths (unless not wanted) and camera/class tables."""
+    if (composed_depth and (root / "camera_full_depths").is_dir()
+            and not (out / "camera_full_depths").exists()):
         os.symlink((root / "camera_full_depths").resolve(), out / "camera_full_depths")
     for d in (root, root / "CAMERA", root / "Real", *(root / s for s in SUBSETS)):
         for name in ("intrinsics.json", "categories.json"):
@@ -951,6 +964,7 @@ def prepare_nocs(
     seed: int = 0,
     limit: int | None = None,
     progress: bool = True,
+    composed_depth: bool = True,
 ) -> PrepareReport:
     """Prepare the official NOCS release for training and evaluation (see the module doc).
 
@@ -967,6 +981,11 @@ def prepare_nocs(
         seed: seeds the model sampling, the RANSAC draws and the priors.
         limit: only the first N frames of each subset (a trial run).
         progress: progress bars.
+        composed_depth: with ``out != root``, link ``camera_full_depths`` into ``out``, so
+            that CAMERA frames are read with their composed depth (objects and background);
+            False: ``out`` reads the CAMERA ``_depth.png`` (objects only), as SPD's training
+            and evaluation do. The labels are the same either way (SPD's rules read
+            ``_depth.png``).
 
     Raises:
         DatasetError: ``root`` has none of the subsets or no ``obj_models``, a subset name is
@@ -998,7 +1017,7 @@ def prepare_nocs(
                               "nocs_results": str(nocs_dir) if nocs_dir else None,
                               "root": str(root.resolve())})
     if mirror:
-        _link_shared(root, out_dir)
+        _link_shared(root, out_dir, composed_depth)
 
     pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
     try:
