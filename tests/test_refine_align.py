@@ -187,9 +187,9 @@ def test_mask_points_are_a_deterministic_voxel_average_of_the_mask():
 
 
 def test_observed_mask_makes_the_refinement_independent_of_the_point_sample():
-    """With ``observed: mask`` the registration reads the mask's pixels, so two different
-    point samples of the same object refine the same input pose to the same pose (up to
-    Open3D's non-bitwise ICP sums); with the default ``sample`` they may differ."""
+    """With ``observed: mask`` (the default) the registration reads the mask's pixels, so two
+    different point samples of the same object refine the same input pose to the same pose (up
+    to Open3D's non-bitwise ICP sums); with ``observed: sample`` they may differ."""
     scene, obj = _scene_object("mug")
     a = _batch(scene, obj)
     frame = scene.frame

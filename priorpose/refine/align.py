@@ -76,11 +76,13 @@ def mask_points(frame: RGBDFrame, mask: np.ndarray, max_points: int) -> np.ndarr
     extent = float(np.ptp(pts, axis=0).max())
     cell = extent / np.sqrt(max_points)  # a depth image is a surface: ~ (extent / cell)^2
     while True:
-        keys = np.floor((pts - lo) / cell).astype(np.int64)
-        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        k = np.floor((pts - lo) / cell).astype(np.int64)
+        n = k.max(0) + 1
+        keys = (k[:, 0] * n[1] + k[:, 1]) * n[2] + k[:, 2]  # one integer per voxel, x-major
+        _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
         if len(counts) <= max_points:
             sums = np.zeros((len(counts), 3))
-            np.add.at(sums, inverse.reshape(-1), pts)
+            np.add.at(sums, inverse, pts)
             return sums / counts[:, None]
         cell *= 1.15
 
@@ -112,9 +114,10 @@ class AlignConfig:
         icp_distances, icp_iterations, score_distance, rmse_weight, free_space_weight: the
             registration and score (``ShapeFitConfig``); the search starts finer than the
             geometric backend's since it starts near the answer.
-        observed: the points registered: ``"sample"`` (the backend's point sample, as the
-            network saw it) or ``"mask"`` (every valid depth pixel of the mask, on a voxel grid
-            sized to about ``max_points``: independent of the sample).
+        observed: the points registered: ``"mask"`` (every valid depth pixel of the mask, on
+            a voxel grid sized to about ``max_points``: independent of the backend's point
+            sample; chosen on val: 5°2cm 76.6 -> 81.9, and half the spread over resamplings)
+            or ``"sample"`` (the backend's point sample, as the network saw it).
         max_points, min_points, outlier_neighbors, outlier_std_ratio: observed-point cleaning.
         workers: objects refined in parallel threads (Open3D releases the GIL in ICP).
     """
@@ -137,7 +140,7 @@ class AlignConfig:
     score_distance: float = 0.04
     rmse_weight: float = 0.5
     free_space_weight: float = 1.0
-    observed: str = "sample"
+    observed: str = "mask"
     max_points: int = 600
     min_points: int = 30
     outlier_neighbors: int = 20
