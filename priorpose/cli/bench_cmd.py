@@ -249,6 +249,14 @@ def bench_fusion(tokens=TOKENS, repeats: int = 2) -> list[dict]:
     return rows
 
 
+def _write_json(path: str | Path, data: Any) -> None:
+    """Write a benchmark's results as indented JSON (parent folders made) and say where."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(data, indent=2))
+    print(f"wrote {out}")
+
+
 def _table(rows: list[dict]) -> str:
     if not rows:
         return ""
@@ -286,11 +294,8 @@ def _run_runtime(args: argparse.Namespace) -> int:
     rows = bench_runtimes(args.model, batches=batches, threads=args.threads,
                           repeats=args.repeats)
     print(_table(rows))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"threads": args.threads, "torch": torch.__version__,
-                               "model": args.model, "runtime": rows}, indent=2))
-    print(f"wrote {out}")
+    _write_json(args.out, {"threads": args.threads, "torch": torch.__version__,
+                           "model": args.model, "runtime": rows})
     return 0
 
 
@@ -307,10 +312,7 @@ def _run_resampling(args: argparse.Namespace) -> int:
     rows = [{"config": r["config"], "category": cat, **g}
             for r in results for cat, g in [("all", r["all"]), *r["per_category"].items()]]
     print(_table(rows))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"threads": args.threads, "resampling": results}, indent=2))
-    print(f"wrote {out}")
+    _write_json(args.out, {"threads": args.threads, "resampling": results})
     return 0
 
 
@@ -334,10 +336,7 @@ def _run(args: argparse.Namespace) -> int:
         rows = bench_train(args.data, settings, steps, args.warmup, args.threads,
                            extra=args.overrides)
         print(_table(rows))
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"threads": args.threads, "train": rows}, indent=2))
-        print(f"wrote {out}")
+        _write_json(args.out, {"threads": args.threads, "train": rows})
         return 0
 
     torch.set_num_threads(args.threads)
@@ -349,10 +348,7 @@ def _run(args: argparse.Namespace) -> int:
         tokens = [int(t) for t in args.tokens.split(",")]
         result["fusion"] = bench_fusion(tokens, args.repeats)
         print(_table(result["fusion"]))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(f"wrote {out}")
+    _write_json(args.out, result)
     return 0
 
 
