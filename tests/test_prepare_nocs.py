@@ -332,14 +332,51 @@ def test_download_to_table_prepare_train_eval_detections(release, prepared, tmp_
             assert again[key] == metrics[key], key
         assert again["masks"]["kind"] == "as in the results files"
         assert any(v for v in metrics["mAP_present_classes"].values())  # not all zero
-    # the GT-mask mode says so too
+    # the GT-mask mode says so too; visibility bins read the release's meshes
     assert main(["eval", "--data", "NOCS", "--subset", "Real/test", "--config", "nocs.yaml",
-                 "--out", "reports/gt"]) == 0
+                 "--bins", "visibility:0,0.5,1.01", "--out", "reports/gt"]) == 0
     assert "masks: ground-truth instance masks" in capsys.readouterr().out
+    bins = json.loads((tmp_path / "reports" / "gt" / "bins.json").read_text())[0]
+    labelled = sum(len(v["instance_ids"]) for v in _labels(tmp_path / "NOCS", "Real/test").values())
+    assert bins["n_unbinned"] == 0 and sum(b["n_gt"] for b in bins["bins"]) == labelled
     gt = json.loads((tmp_path / "reports" / "gt" / "metrics.json").read_text())
     assert gt["masks"] == {"kind": "ground truth", "source": "_mask.png", "perturbation": None,
                            "frames": 2, "frames_without_label": 0}
     assert "masks: ground-truth" in (tmp_path / "reports" / "gt" / "table.txt").read_text()
+
+
+def test_visibility_of_release_objects_from_the_release_meshes(release, prepared):
+    """``--bins visibility`` on the official layout: the meshes are found in
+    ``obj_models/{train,val}/<synset>/<id>/model.obj`` and ``obj_models/real_test/<id>.obj``
+    (linked into the prepared copy), normalised as the model points, and the visible fractions
+    at the labelled poses equal those of the true meshes at the true poses."""
+    from nocs_release import _instances
+
+    from priorpose.data.nocs_format import list_frames, read_frame
+    from priorpose.eval.difficulty import object_attributes, visible_fraction
+
+    out = prepared[0]
+    meshes = {}
+    for key, seed in (("val", 200), ("real_test", 400)):
+        for cat, inst in _instances(seed).items():
+            mid = f"{key}{cat}{seed:04d}" if key == "val" else f"{cat}_{key}_{seed}_norm"
+            meshes[mid] = inst.mesh
+    seen = set()
+    for subset in ("CAMERA/val", "Real/test"):
+        assert (out / "obj_models" / ("val" if subset == "CAMERA/val" else "real_test")).is_dir()
+        for ref in list_frames(out / subset):
+            nf = read_frame(ref, with_coord=False)
+            objs = nf.labeled_objects
+            got = object_attributes(nf, objs, ["visibility"])["visibility"]
+            truth = {o.instance_id: o for o in release.frames[subset][ref.name]}
+            for o, vis in zip(objs, got):
+                t = truth[o.instance_id]
+                m = meshes[o.model_id]
+                want = visible_fraction(m.vertices, m.faces, t.scale, t.R, t.t,
+                                        nf.frame.intrinsics, nf.instance_mask == o.instance_id)
+                assert 0.0 < vis <= 1.0 and abs(vis - want) < 0.05, (subset, ref.name, o.model_id)
+                seen.add(o.category)
+    assert {"mug", "laptop", "bottle"} <= seen  # mugs: re-centred with mug_meta.pkl
 
 
 def test_prepare_from_spd_model_pickles_without_meshes(release, prepared, tmp_path):

@@ -59,6 +59,7 @@ __all__ = [
     "prepare_nocs",
     "normalize_model_points",
     "mug_recentring",
+    "release_mesh",
     "estimate_handle_visible",
 ]
 
@@ -251,6 +252,66 @@ def normalize_model_points(points: np.ndarray, source: str, category: str, model
         p = scale * (p + shift)
         mug = (shift, scale)
     return p, mug
+
+
+def release_mesh(obj_models: str | Path, model_id: str
+                 ) -> tuple[np.ndarray, np.ndarray, str] | None:
+    """A model's mesh from the release's ``obj_models`` folder, in SPD's NOCS frame.
+
+    Looks for ``obj_models/{train,val}/<synset>/<model_id>/model.obj`` (CAMERA, a NOCS
+    synset) and ``obj_models/{real_train,real_test}/<model_id>.obj`` with its ``.txt`` extents
+    (REAL), and normalises the vertices as :func:`normalize_model_points` does the model points:
+    z flipped (CAMERA) or divided by ``||extents||`` (REAL); a mug is re-centred with its entry
+    in ``obj_models/mug_meta.pkl`` when there is one (what the labels' poses were re-centred
+    with), else by :func:`mug_recentring` of the vertices.
+
+    Returns:
+        ``(vertices (V, 3) float64 NOCS units, triangles (F, 3) int64, path)``, or None when no
+        mesh of that id is there.
+
+    Raises:
+        DatasetError: the mesh or its extents cannot be read.
+    """
+    from priorpose.synth.meshes.user import read_triangle_mesh
+
+    root = Path(obj_models)
+    found: tuple[Path, str, str, Path | None] | None = None
+    for spec in SUBSETS.values():
+        folder = root / spec.mesh_folder
+        if not folder.is_dir():
+            continue
+        if spec.source == "camera":
+            for synset, cat in NOCS_SYNSETS.items():
+                mesh = folder / synset / model_id / "model.obj"
+                if mesh.is_file():
+                    found = (mesh, "camera", cat, None)
+                    break
+        else:
+            mesh = folder / f"{model_id}.obj"
+            if mesh.is_file():
+                found = (mesh, "real", model_id.split("_")[0], mesh.with_suffix(".txt"))
+        if found is not None:
+            break
+    if found is None:
+        return None
+    path, source, category, extents = found
+    mesh = read_triangle_mesh(path, DatasetError, materials=False)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    if source == "camera":
+        v = v * np.array([1.0, 1.0, -1.0])
+    else:
+        if extents is None or not extents.is_file():
+            raise DatasetError(f"{path}: a REAL mesh needs its extents file {extents} (m)")
+        v = v / float(np.linalg.norm(_read_extents(str(extents))))
+    if category == "mug":
+        meta_file = root / "mug_meta.pkl"
+        meta = safe_pickle.load(meta_file) if meta_file.is_file() else {}
+        if model_id in meta:
+            shift, scale = np.asarray(meta[model_id][0], dtype=np.float64), float(meta[model_id][1])
+        else:
+            shift, scale = mug_recentring(v, model_id)
+        v = scale * (v + shift)
+    return v, np.asarray(mesh.faces, dtype=np.int64), str(path)
 
 
 def _read_extents(path: str) -> np.ndarray:
@@ -828,10 +889,16 @@ def _existing_label(job: _Job, label: Path) -> dict[str, Any]:
 
 
 def _link_shared(root: Path, out: Path, composed_depth: bool = True) -> None:
-    """The mirror's shared files: composed depths (unless not wanted) and camera/class tables."""
+    """The mirror's shared files: composed depths (unless not wanted), the mesh folders and
+    camera/class tables."""
     if (composed_depth and (root / "camera_full_depths").is_dir()
             and not (out / "camera_full_depths").exists()):
         os.symlink((root / "camera_full_depths").resolve(), out / "camera_full_depths")
+    for spec in SUBSETS.values():  # the meshes (visibility bins read them from OUT)
+        src, dst = root / "obj_models" / spec.mesh_folder, out / "obj_models" / spec.mesh_folder
+        if src.is_dir() and not dst.exists() and not dst.is_symlink():
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            os.symlink(src.resolve(), dst)
     for d in (root, root / "CAMERA", root / "Real", *(root / s for s in SUBSETS)):
         for name in ("intrinsics.json", "categories.json"):
             src = d / name

@@ -29,6 +29,7 @@ import numpy as np
 
 from priorpose.core import NOCS_CATEGORIES
 from priorpose.core.camera import CameraIntrinsics
+from priorpose.data.nocs_prepare import release_mesh
 from priorpose.errors import ConfigError, DatasetError, InvalidInputError
 from priorpose.eval.protocol import EvalResult, evaluate
 from priorpose.eval.records import EvalRecord
@@ -170,9 +171,17 @@ def _check_against_points(models_dir: Path | None, model_id: str, vertices: np.n
     if models_dir is None:
         return
     pts_file = models_dir / "points" / f"{model_id}.npy"
-    if not pts_file.is_file():
-        return
-    pts = np.load(pts_file, allow_pickle=False)
+    if pts_file.is_file():
+        pts = np.load(pts_file, allow_pickle=False)
+    else:  # the release's model pickles (obj_models/camera_val.pkl, real_test.pkl, ...)
+        from priorpose.data.nocs_format import _load_models_pkl
+
+        for pkl in sorted(models_dir.glob("*.pkl")):
+            if pkl.name != "mug_meta.pkl" and model_id in (table := _load_models_pkl(str(pkl))):
+                pts, pts_file = np.asarray(table[model_id], dtype=np.float64), pkl
+                break
+        else:
+            return
     if samples is not None and samples.shape == pts.shape:
         ok = np.allclose(samples, pts, atol=1e-5)
     else:
@@ -196,13 +205,18 @@ def _load_mesh_cached(models_dir: str | None, model_id: str) -> tuple[np.ndarray
         mesh = read_triangle_mesh(path, DatasetError)
         verts, faces = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
         _check_against_points(mdir, model_id, verts, str(path))
+    elif mdir is not None and (release := release_mesh(mdir, model_id)) is not None:
+        verts, faces, where = release
+        _check_against_points(mdir, model_id, verts, where)
     else:
         m = _PROCEDURAL_ID.match(model_id)
         if m is None:
-            where = (f"{mdir / 'meshes' / model_id}{{{','.join(MESH_SUFFIXES)}}}"
-                     if mdir is not None else "an obj_models/meshes/ folder (none found)")
+            where = (f"{mdir / 'meshes' / model_id}{{{','.join(MESH_SUFFIXES)}}} (NOCS units) or "
+                     "the release's obj_models/{train,val}/<synset>/<id>/model.obj, "
+                     "obj_models/real_{train,test}/<id>.obj"
+                     if mdir is not None else "an obj_models/ folder (none found)")
             raise DatasetError(
-                f"no mesh for model {model_id!r}: expected {where} (NOCS units); only "
+                f"no mesh for model {model_id!r}: expected {where}; only "
                 "procedural SynthNOCS ids ('<category>-<seed>') can be regenerated"
             )
         from priorpose.synth.meshes import generate_instance, sample_surface
@@ -222,10 +236,14 @@ def load_mesh(models_dir: str | Path | None, model_id: str) -> tuple[np.ndarray,
     """``(vertices (V, 3) float64 NOCS units, triangles (F, 3) int64)`` of a dataset model.
 
     Looks for ``models_dir/meshes/{model_id}.{obj,ply,stl,off,glb}`` (read with trimesh, used as
-    is: it must be in NOCS units); else a procedural SynthNOCS id (``"mug-900123"``) is
+    is: it must be in NOCS units); else the official NOCS release's mesh of that id
+    (:func:`priorpose.data.nocs_prepare.release_mesh`: CAMERA ``{train,val}/<synset>/<id>/
+    model.obj``, REAL ``real_{train,test}/<id>.obj``, normalised as SPD's model points); else a
+    procedural SynthNOCS id (``"mug-900123"``) is
     regenerated with :func:`priorpose.synth.generate_instance` (``priorpose synth`` writes
-    only model points). Either is checked against ``models_dir/points/{model_id}.npy`` when
-    that exists. Cached per ``(models_dir, model_id)``; the arrays are read-only.
+    only model points). Each is checked against ``models_dir/points/{model_id}.npy`` (or the
+    release's model pickles) when that exists. Cached per ``(models_dir, model_id)``; the arrays
+    are read-only.
 
     Raises:
         DatasetError: no mesh file and not a procedural id (the message names the file looked
