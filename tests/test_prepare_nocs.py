@@ -295,6 +295,7 @@ def test_download_to_table_prepare_train_eval_detections(release, prepared, tmp_
     os.symlink(prepared[0], tmp_path / "NOCS")  # `priorpose prepare nocs --out NOCS` (fixture)
     train = ["train", "--config", "cpu-small", "--out", "runs/nocs",
              "--set", "data.train_roots=[NOCS/CAMERA/train,NOCS/Real/train]",
+             "--set", "data.root_weights=[3,1]",  # SPD's CAMERA:REAL mix
              "--set", "data.val_roots=[]", "--set", "data.priors_dir=NOCS/priors",
              "--set", "train.steps=3", "--set", "train.batch_size=2",
              "--set", "train.warmup_steps=0", "--set", "train.progress=false",

@@ -99,6 +99,45 @@ def test_grouped_sampler_keeps_each_group_together_and_covers_every_item():
         SeededShardSampler(12, 4, 7, groups=[0, 1, 2])
 
 
+def test_stratified_sampler_mixes_the_roots_in_the_given_shares():
+    """SPD's 3:1 CAMERA:REAL mix: 40 CAMERA objects, 8 REAL ones, shares [3, 1]: each epoch of
+    48 items holds 36 CAMERA objects, none twice, and each REAL object 1 or 2 times (12)."""
+    strata = [0] * 40 + [1] * 8
+    s = SeededShardSampler(48, 4, 3, strata=strata, shares=[3, 1])
+    for epoch in range(3):
+        order = sum(s.batches(epoch), [])
+        assert len(order) == 48
+        cam = [i for i in order if i < 40]
+        real = [i for i in order if i >= 40]
+        assert len(cam) == 36 and len(set(cam)) == 36
+        counts = np.bincount(real, minlength=48)[40:]
+        assert len(real) == 12 and set(counts.tolist()) <= {1, 2}
+    assert s.batches(1) == SeededShardSampler(48, 4, 3, strata=strata, shares=[3, 1]).batches(1)
+    assert s.batches(0) != s.batches(1)
+    # the epochs differ in which CAMERA objects they skip: all are seen over a few epochs
+    seen = set(sum((sum(s.batches(e), []) for e in range(6)), []))
+    assert seen == set(range(48))
+    # two ranks: disjoint shares of one epoch (a REAL object may repeat across them)
+    r0 = sum(SeededShardSampler(48, 4, 3, 0, 2, strata=strata, shares=[3, 1]).batches(0), [])
+    r1 = sum(SeededShardSampler(48, 4, 3, 1, 2, strata=strata, shares=[3, 1]).batches(0), [])
+    assert sorted(r0 + r1) == sorted(sum(s.batches(0), []))
+    with pytest.raises(ValueError, match="no items"):
+        SeededShardSampler(4, 2, 0, strata=[0, 0, 0, 0], shares=[1, 1])
+    with pytest.raises(ValueError, match="groups"):
+        SeededShardSampler(4, 2, 0, groups=[0, 0, 1, 1], strata=[0, 0, 1, 1], shares=[1, 1])
+
+
+def test_root_weights_are_checked_against_the_train_roots():
+    from priorpose.train.config import DataConfig
+
+    assert DataConfig(train_roots=["a", "b"], root_weights=[3, 1]).root_weights == [3.0, 1.0]
+    for bad in ([3], [3, 0], [3, "x"], [3, float("nan")]):
+        with pytest.raises(ConfigError, match="one positive number per train root"):
+            DataConfig(train_roots=["a", "b"], root_weights=bad)
+    with pytest.raises(ConfigError, match="group_by_frame"):
+        DataConfig(train_roots=["a", "b"], root_weights=[1, 1], group_by_frame=True)
+
+
 def test_group_by_frame_needs_a_dataset_that_names_its_frames(tmp_path):
     cfg = RunConfig.from_dict({**_config().to_dict(), "data": {"group_by_frame": True}})
     with pytest.raises(ConfigError, match="frame_groups"):

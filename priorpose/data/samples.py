@@ -282,6 +282,7 @@ class ObjectSampleDataset(Dataset):
         self.skipped: Counter[str] = Counter()
         self.items: list[_Item] = []
         self.fingerprints: list[str] = []
+        self.root_sizes: list[int] = []  # items per root, in the order of ``roots``
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
         self._cache: SampleCache | None = None
         for root in roots:
@@ -291,6 +292,7 @@ class ObjectSampleDataset(Dataset):
                 _INDEX_CACHE[key] = self._index_cached(Path(root), subset, refs)
             cached_items, cached_skipped, fingerprint = _INDEX_CACHE[key]
             self.items += cached_items
+            self.root_sizes.append(len(cached_items))
             self.skipped.update(cached_skipped)
             self.fingerprints.append(fingerprint)
 
@@ -383,6 +385,10 @@ class ObjectSampleDataset(Dataset):
 
     def __len__(self) -> int:
         return len(self.items)
+
+    def root_groups(self) -> list[int]:
+        """``(len(self),)`` the index (in ``roots``) of the folder each item comes from."""
+        return [k for k, size in enumerate(self.root_sizes) for _ in range(size)]
 
     def frame_groups(self) -> list[int]:
         """``(len(self),)`` the index of the frame each item comes from (for grouped sampling)."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -65,6 +66,10 @@ class DataConfig:
             :class:`~priorpose.train.distributed.SeededShardSampler`); about 2x faster data
             loading, batches hold whole frames. False: an object-level shuffle. Without
             effect on speed when the sample cache is on.
+        root_weights: the share of each of ``train_roots`` in every epoch, e.g. ``[3, 1]`` for
+            ``[CAMERA/train, Real/train]`` (SPD's 3:1 CAMERA25:REAL275 mix; the smaller set's
+            objects repeat within an epoch); None: every object once per epoch. Not with
+            ``group_by_frame``.
         hidden_handle_symmetric: mugs whose handle is hidden are trained as symmetric about y
             (rotation loss and canonical labels), as the evaluation scores them.
         sample_cache: ``"auto"`` (or true: the default folder,
@@ -91,6 +96,7 @@ class DataConfig:
     mask_dilate_px: int = 0
     mask_erode_px: int = 0
     outlier_factor: float | None = None
+    root_weights: list[float] | None = None
     hidden_handle_symmetric: bool = False
     sample_cache: str | bool = "auto"
     sample_cache_variants: int = 4
@@ -101,6 +107,18 @@ class DataConfig:
         if not isinstance(self.sample_cache, str) or not self.sample_cache:
             raise ConfigError("data.sample_cache must be 'auto', 'off' or a folder, got "
                               f"{self.sample_cache!r}")
+        if self.root_weights is not None:
+            w = self.root_weights
+            if (not isinstance(w, (list, tuple)) or len(w) != len(self.train_roots)
+                    or not all(isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+                               for x in w)):
+                raise ConfigError(
+                    f"data.root_weights must be one positive number per train root "
+                    f"({len(self.train_roots)}: {self.train_roots}), got {w!r}; e.g. [3, 1]")
+            if self.group_by_frame:
+                raise ConfigError("data.root_weights does not combine with data.group_by_frame: "
+                                  "set one of them")
+            self.root_weights = [float(x) for x in w]
         if self.sample_cache_variants < 1:
             raise ConfigError("data.sample_cache_variants must be >= 1, got "
                               f"{self.sample_cache_variants}")

@@ -83,20 +83,52 @@ class SeededShardSampler:
     dataset that caches its last frames decodes each frame once per epoch instead of once per
     object (about 3x fewer image decodes on SynthNOCS). A batch then holds whole frames.
 
+    With ``strata`` and ``shares`` (a stratum id per item, e.g. the dataset folder it comes
+    from, and the share of each stratum) an epoch still has ``n`` items, ``round(n * share_k /
+    sum(shares))`` of them from stratum ``k``: drawn without replacement while the stratum has
+    enough items, else every item the same number of times and the rest without replacement,
+    then shuffled together. ``shares=[3, 1]`` over CAMERA25 and REAL275 objects is SPD's 3:1
+    mix (``train_deform.py``: every REAL object repeated, CAMERA objects sampled without
+    replacement three times as often).
+
     Args:
         n: dataset length.
         batch_size: samples per batch on each rank.
         seed: the run's seed.
         rank, world_size: the data-parallel group.
         groups: ``(n,)`` group id of each item, or None for an item-level permutation.
+        strata: ``(n,)`` stratum id ``0..K-1`` of each item (with ``shares``; not with
+            ``groups``).
+        shares: ``(K,)`` positive share of each stratum in an epoch.
     """
 
     def __init__(self, n: int, batch_size: int, seed: int, rank: int = 0, world_size: int = 1,
-                 groups: Sequence[int] | None = None):
+                 groups: Sequence[int] | None = None, strata: Sequence[int] | None = None,
+                 shares: Sequence[float] | None = None):
         if n < 1:
             raise ValueError("cannot sample batches from an empty dataset")
         if groups is not None and len(groups) != n:
             raise ValueError(f"groups has {len(groups)} entries for a dataset of {n}")
+        self._strata: list[torch.Tensor] | None = None
+        self._counts: list[int] = []
+        if (strata is None) != (shares is None):
+            raise ValueError("strata and shares go together")
+        if strata is not None and shares is not None:
+            if groups is not None:
+                raise ValueError("stratified sampling does not combine with groups")
+            st = np.asarray(strata, dtype=np.int64)
+            w = np.asarray(shares, dtype=np.float64)
+            if st.shape != (n,) or w.ndim != 1 or not np.all(np.isfinite(w) & (w > 0)):
+                raise ValueError(f"strata must be (n,) = ({n},) and shares positive, got "
+                                 f"{st.shape} and {w.tolist()}")
+            if st.min() < 0 or st.max() >= len(w):
+                raise ValueError(f"stratum ids must lie in 0..{len(w) - 1}")
+            self._strata = [torch.as_tensor(np.flatnonzero(st == k)) for k in range(len(w))]
+            empty = [k for k, m in enumerate(self._strata) if len(m) == 0]
+            if empty:
+                raise ValueError(f"strata {empty} have no items")
+            bounds = np.round(np.cumsum(w) / w.sum() * n).astype(np.int64)
+            self._counts = np.diff(np.concatenate([[0], bounds])).tolist()
         self.n, self.batch_size, self.seed = n, batch_size, seed
         self.rank, self.world_size = rank, world_size
         self._members: list[torch.Tensor] | None = None
@@ -112,7 +144,15 @@ class SeededShardSampler:
         """The ``batches_per_epoch`` index lists of this rank in ``epoch``."""
         g = torch.Generator().manual_seed(mix_seed(self.seed, epoch))
         total = self.batches_per_epoch * self.batch_size * self.world_size
-        if self._members is None:
+        if self._strata is not None:
+            drawn = []
+            for members, count in zip(self._strata, self._counts):
+                full, rest = divmod(count, len(members))
+                drawn += [members[torch.randperm(len(members), generator=g)] for _ in range(full)]
+                drawn.append(members[torch.randperm(len(members), generator=g)[:rest]])
+            pool = torch.cat(drawn)
+            perm = pool[torch.randperm(len(pool), generator=g)]
+        elif self._members is None:
             perm = torch.randperm(self.n, generator=g)
         else:
             order = torch.randperm(len(self._members), generator=g).tolist()

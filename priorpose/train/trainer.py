@@ -213,9 +213,20 @@ class Trainer:
                 raise ConfigError("data.group_by_frame needs a dataset with frame_groups(); "
                                   f"{type(train_set).__name__} has none")
             groups = train_set.frame_groups()
+        strata = None
+        if config.data.root_weights is not None:
+            if not hasattr(train_set, "root_groups"):
+                raise ConfigError("data.root_weights needs a dataset with root_groups(); "
+                                  f"{type(train_set).__name__} has none")
+            strata = train_set.root_groups()
+            if not all(getattr(train_set, "root_sizes", [1])):
+                raise ConfigError(
+                    f"data.root_weights: a train root has no objects (objects per root "
+                    f"{train_set.root_sizes} for {config.data.train_roots})")
         self.sampler = SeededShardSampler(
             len(train_set), tc.batch_size, tc.seed, self.dist.rank, self.dist.world_size,  # type: ignore[arg-type]
-            groups=groups,
+            groups=groups, strata=strata,
+            shares=config.data.root_weights if strata is not None else None,
         )
         self.step = 0
         self._wrapped: nn.Module = self.model
