@@ -13,7 +13,6 @@ masks) through :meth:`PoseEstimator.observe` and :meth:`NeuralBackend.network_in
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +34,7 @@ from priorpose.models.export import (
     load_torchscript,
     read_export_info,
 )
+from priorpose.timing import mean_seconds
 
 __all__ = [
     "TOLERANCE",
@@ -233,12 +233,7 @@ def export_model(model: str | Path, fmt: str, out: str | Path, batch_size: int =
 
 
 def _ms(fn, repeats: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    t = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return 1000 * (time.perf_counter() - t) / repeats
+    return 1000 * mean_seconds(fn, repeats, warmup)
 
 
 def bench_runtimes(model: str | Path = "priorpose", onnx_files: dict[int, Path] | None = None,

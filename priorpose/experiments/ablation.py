@@ -227,8 +227,9 @@ def variant_latency(name: str, repeats: int = 5) -> dict[str, float]:
     """
     import torch
 
-    from priorpose.cli.bench_cmd import _batch, _time
+    from priorpose.models.export import example_inputs
     from priorpose.models.priorpose_net import PriorPoseNet
+    from priorpose.timing import mean_seconds
     from priorpose.train.build import resolve_model_config
     from priorpose.train.config import apply_overrides, load_run_config
 
@@ -240,10 +241,10 @@ def variant_latency(name: str, repeats: int = 5) -> dict[str, float]:
     torch.manual_seed(0)
     net = PriorPoseNet(cfg).eval()
     gen = torch.Generator().manual_seed(0)
-    b1, b8 = _batch(cfg, 1, gen), _batch(cfg, 8, gen)
+    b1, b8 = example_inputs(cfg, 1, generator=gen), example_inputs(cfg, 8, generator=gen)
     with torch.inference_mode():
-        t1 = _time(lambda: net(b1), repeats)
-        t8 = _time(lambda: net(b8), repeats)
+        t1 = mean_seconds(lambda: net(b1), repeats)
+        t8 = mean_seconds(lambda: net(b8), repeats)
     return {"ms_per_object_B1": round(1000 * t1, 2), "ms_per_object_B8": round(1000 * t8 / 8, 2)}
 
 
