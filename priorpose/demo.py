@@ -12,9 +12,9 @@ from PIL import Image
 
 from priorpose.core.detection import Detection
 from priorpose.core.pose import ObjectPose
-from priorpose.core.prior import default_symmetry
+from priorpose.core.pose_error import PoseError, pose_error
+from priorpose.core.symmetry import is_y_symmetric
 from priorpose.estimator import PoseEstimator
-from priorpose.geometry.pose_error import PoseError, pose_error
 
 __all__ = ["DemoRow", "DemoResult", "run_demo", "format_table"]
 
@@ -43,15 +43,10 @@ def _gt_pose(o) -> ObjectPose:
     return ObjectPose(o.category, o.rotation, o.translation, o.size)
 
 
-def _symmetric(o) -> bool:
-    return default_symmetry(o.category).kind == "continuous_y" or (
-        o.category == "mug" and not o.handle_visible)
-
-
 def _rows(mode: str, gts, poses: list[ObjectPose], cats: list[str]) -> list[DemoRow]:
     rows = []
     for o, p, c in zip(gts, poses, cats):
-        err = pose_error(p, _gt_pose(o), _symmetric(o)) if p.ok else None
+        err = pose_error(p, _gt_pose(o), is_y_symmetric(o.category, o.handle_visible)) if p.ok else None
         rows.append(DemoRow(mode, o.category, c, p.status.value if p.ok else p.message, err))
     return rows
 

@@ -65,3 +65,97 @@ def test_inference_does_not_import_the_training_loop():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "['priorpose.train.checkpoint']", out
+
+
+def _python_files():
+    """The library's, the plugins' and the examples' modules (not their tests)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    for base in [root / "priorpose", root / "examples", *(root / "plugins").glob("*/*")]:
+        for path in sorted(base.rglob("*.py")):
+            if "tests" not in path.relative_to(root).parts:
+                yield root, path
+
+
+def test_no_module_outside_the_cli_imports_the_cli():
+    """Layering: the CLI parses and prints; what it runs lives below it, so nothing but the
+    CLI itself (and ``python -m priorpose``) may import ``priorpose.cli``."""
+    import ast
+
+    offenders, scanned = [], 0
+    for root, path in _python_files():
+        rel = path.relative_to(root).as_posix()
+        if rel.startswith("priorpose/cli/") or rel == "priorpose/__main__.py":
+            continue
+        scanned += 1
+        for node in ast.walk(ast.parse(path.read_text(), rel)):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0
+                     else [])
+            offenders += [f"{rel}:{node.lineno} imports {n}" for n in names
+                          if n == "priorpose.cli" or n.startswith("priorpose.cli.")]
+    assert scanned > 100  # the scan saw the package
+    assert not offenders, offenders
+
+
+def test_the_symmetric_categories_are_listed_once():
+    """The symmetry rule has one owner (``priorpose.core.symmetry``): no other module spells
+    out the list of symmetric categories or re-codes the mug rule."""
+    import re
+
+    pattern = re.compile(r"""["']bottle["'],\s*["']bowl["'],\s*["']can["']\s*[)\]]""")
+    hits = [path.relative_to(root).as_posix() for root, path in _python_files()
+            if pattern.search(path.read_text())]
+    assert hits == ["priorpose/core/symmetry.py"], hits
+
+
+def test_the_mug_is_symmetric_only_with_its_handle_hidden():
+    from priorpose.core import SYMMETRIC_CATEGORIES, default_symmetry, is_y_symmetric
+
+    assert SYMMETRIC_CATEGORIES == ("bottle", "bowl", "can")
+    assert all(default_symmetry(c).kind == "continuous_y" for c in SYMMETRIC_CATEGORIES)
+    assert default_symmetry("mug").kind == "none"
+    # the label flag is a bool, an int or a numpy integer; only "hidden" (0) counts
+    for hidden in (False, 0, np.int32(0)):
+        assert is_y_symmetric("mug", hidden)
+    for visible in (True, 1, np.int32(1)):
+        assert not is_y_symmetric("mug", visible)
+    assert not is_y_symmetric("laptop", False) and is_y_symmetric("can", True)
+
+
+def test_pose_error_is_one_measure_for_poses_and_sRT_matrices():
+    """An ``ObjectPose`` and its ``to_sRT()`` (with its NOCS extents) give the same errors:
+    the demo's and the benchmark's numbers are one function's."""
+    from priorpose.core import pose_error
+
+    rng = np.random.default_rng(3)
+    for symmetric in (False, True):
+        gt = ObjectPose("mug", rotation_about_axis(rng.normal(size=3), 1.1), [0.1, 0.0, 0.7],
+                        [0.12, 0.09, 0.10])
+        pred = ObjectPose("mug", gt.rotation @ rotation_about_axis("x", np.radians(12.0))
+                          @ rotation_about_axis("y", np.radians(30.0)),
+                          gt.translation + [0.0, 0.03, 0.04], gt.size * [1.1, 1.0, 0.9])
+        e = pose_error(pred, gt, symmetric)
+        m = pose_error(pred.to_sRT(), gt.to_sRT(), symmetric,
+                       (pred.size / pred.scale, gt.size / gt.scale))
+        np.testing.assert_allclose(m, e, rtol=1e-9, atol=1e-9)
+        assert e.translation_cm == pytest.approx(5.0)
+        assert e.size_rel == pytest.approx((0.1 + 0.0 + 0.1) / 3)
+        # y-axis angle: the turn about y does not count, the 12 degree tilt does
+        assert e.rotation_deg == pytest.approx(12.0 if symmetric else 32.24, abs=0.05)
+    assert pose_error(pred.to_sRT(), gt.to_sRT(), False).size_rel is None
+
+
+def test_sRT_round_trip_with_a_label_scale():
+    """``to_sRT(scale)`` folds a NOCS label's own scale (not ``||size||``) into the block, and
+    ``from_sRT`` reads a pose back from it."""
+    R = rotation_about_axis("z", 0.4)
+    pose = ObjectPose("camera", R, [0.0, 0.1, 0.9], [0.1, 0.08, 0.06])
+    sRT = pose.to_sRT(scale=0.2)
+    np.testing.assert_array_equal(sRT[:3, :3], 0.2 * R)
+    np.testing.assert_array_equal(pose.sRT, pose.to_sRT())
+    back = ObjectPose.from_sRT("camera", sRT, pose.size / 0.2)
+    np.testing.assert_allclose(back.rotation, R, atol=1e-12)
+    np.testing.assert_allclose(back.size, pose.size, atol=1e-12)
+    np.testing.assert_allclose(back.translation, pose.translation)

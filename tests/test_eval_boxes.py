@@ -49,8 +49,8 @@ def test_symmetric_iou_undoes_rotation_of_the_prediction_about_its_y():
 def test_pose_error_geodesic_and_y_axis():
     gt = srt(BASE_R, BASE_T, 0.3)
     pred = srt(BASE_R @ rot("y", 40) @ rot("x", 7), BASE_T + [0.03, 0, 0.04], 0.3)
-    deg, cm = pose_error(pred, gt, symmetric=True)
+    deg, cm, _ = pose_error(pred, gt, symmetric=True)
     assert deg == pytest.approx(7.0, abs=1e-9)  # only the tilt of y counts
     assert cm == pytest.approx(5.0, abs=1e-9)
-    deg_full, _ = pose_error(srt(BASE_R @ rot("y", 40), BASE_T, 0.3), gt, symmetric=False)
+    deg_full, _, _ = pose_error(srt(BASE_R @ rot("y", 40), BASE_T, 0.3), gt, symmetric=False)
     assert deg_full == pytest.approx(40.0, abs=1e-9)

@@ -48,6 +48,6 @@ def test_rounding_cosine_above_one_is_clipped_to_zero_error(symmetric, deg, scal
     else:
         cos = (np.trace(R @ R.T) - 1) / 2
     assert cos > 1  # premise: unclipped arccos would be NaN here
-    theta, shift = pose_error(M, M, symmetric=symmetric)
+    theta, shift, _ = pose_error(M, M, symmetric=symmetric)
     assert theta == 0.0 and shift == 0.0
     assert not math.isnan(theta)

@@ -7,11 +7,10 @@ import numpy as np
 import pytest
 
 from priorpose.backends.base import ObservationBatch
-from priorpose.core import CameraIntrinsics, Detection, ObjectPose, PoseStatus
+from priorpose.core import CameraIntrinsics, Detection, ObjectPose, PoseStatus, pose_error
 from priorpose.core.prior import load_default_priors
 from priorpose.errors import ConfigError
 from priorpose.estimator import PoseEstimator
-from priorpose.eval.pose_errors import pose_error
 from priorpose.geometry import closest_rotation_about_y, geodesic_angle_deg
 from priorpose.observation import extract_observation
 from priorpose.refine import AlignConfig, AlignRefiner, ShapeAligner
@@ -85,8 +84,8 @@ def test_recovers_a_coarse_yaw_and_never_scores_below_its_input():
         assert info["score_after"] >= info["score_before"]
         assert _score(batch, out, cfg) >= _score(batch, start, cfg) - 1e-9
         gt_sRT = gt.sRT
-        r0, t0 = pose_error(start.sRT, gt_sRT, symmetric=False)
-        r1, t1 = pose_error(out.sRT, gt_sRT, symmetric=False)
+        r0, t0, _ = pose_error(start.sRT, gt_sRT, symmetric=False)
+        r1, t1, _ = pose_error(out.sRT, gt_sRT, symmetric=False)
         assert r1 < 5.0 and r1 < r0 / 2, (yaw, r0, r1)
         assert t1 < t0, (yaw, t0, t1)
         assert info["ms"] > 0
@@ -132,7 +131,7 @@ def test_a_symmetric_category_keeps_its_canonical_yaw():
         # the yaw about y is the input's: the closest rotation about y to the input is itself
         canon = closest_rotation_about_y(out.rotation, start.rotation)
         assert geodesic_angle_deg(canon, out.rotation) < 1e-4  # degrees: float64 round-off only
-        r1, t1 = pose_error(out.sRT, gt.sRT, symmetric=True)
+        r1, t1, _ = pose_error(out.sRT, gt.sRT, symmetric=True)
         assert r1 < 3.0 and t1 < 1.0, (yaw, r1, t1)
 
 
@@ -167,7 +166,7 @@ def test_the_registered_preset_runs_end_to_end():
     pose = est.predict(scene.frame, [det])[0]
     assert pose.ok and "refine" in pose.extras and "refine_error" not in pose.extras
     assert pose.extras["refine"]["ms"] > 0
-    r, t = pose_error(pose.sRT, _gt_pose(obj).sRT, symmetric=not obj.handle_visible)
+    r, t, _ = pose_error(pose.sRT, _gt_pose(obj).sRT, symmetric=not obj.handle_visible)
     assert t < 5.0
 
 
@@ -200,7 +199,7 @@ def test_observed_mask_makes_the_refinement_independent_of_the_point_sample():
     start = _turned(_gt_pose(obj), 20.0, tilt_deg=5.0)
     refiner = AlignRefiner(AlignConfig(observed="mask"))
     pa, pb = refiner.refine(a, [start.copy()])[0], refiner.refine(b, [start.copy()])[0]
-    r_err, t_err = pose_error(pa.sRT, pb.sRT, symmetric=False)
+    r_err, t_err, _ = pose_error(pa.sRT, pb.sRT, symmetric=False)
     assert r_err < 0.05 and t_err < 0.01, (r_err, t_err)
     with pytest.raises(ConfigError, match="observed"):
         AlignConfig(observed="all")

@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 
 from priorpose import PoseEstimator
-from priorpose.core import default_symmetry
+from priorpose.core import is_y_symmetric, pose_error
 from priorpose.estimator.config import PRESET_DIR, load_config
-from priorpose.geometry import pose_error
 from priorpose.synth import render_scene, sample_scene
 from priorpose.synth.noise import DepthNoise
 from priorpose.train.checkpoint import load_checkpoint
@@ -49,8 +48,7 @@ def test_shipped_model_estimates_unseen_instances(scenes, estimator):
         for o, p in zip(gts, poses):
             assert p.ok and p.category == o.category
             assert p.extras["model_points"].shape[1] == 3
-            sym = default_symmetry(o.category).kind == "continuous_y" or (
-                o.category == "mug" and not o.handle_visible)
+            sym = is_y_symmetric(o.category, o.handle_visible)
             e = pose_error(p, type(p)(o.category, o.rotation, o.translation, o.size), sym)
             errs.append(e)
             if sym:

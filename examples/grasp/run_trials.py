@@ -37,8 +37,7 @@ from pick_robot import mujoco_robot_spec, panda  # noqa: E402
 from pick_scene import build_mujoco_model, gt_poses_cam, render_rgbd, sample_scene  # noqa: E402
 from pick_sim import execute_pick  # noqa: E402
 
-from priorpose.core import ObjectPose, default_symmetry  # noqa: E402
-from priorpose.geometry.pose_error import pose_error  # noqa: E402
+from priorpose.core import ObjectPose, is_y_symmetric, pose_error  # noqa: E402
 from priorpose.grasp import Gripper, grasp_candidates, to_world  # noqa: E402
 
 REASONS = ("no_pose", "no_candidate", "ik_failed", "collision", "slipped")
@@ -60,10 +59,11 @@ def _estimated_poses(scene, estimator) -> list[ObjectPose]:
 
 
 def _pose_error(est: ObjectPose, gt: ObjectPose) -> dict | None:
-    """Rotation (deg; about y only for bottles and cans), translation (cm), size (relative)."""
+    """Rotation (deg; about y only for bottles and cans: the scene's objects carry no
+    handle-visibility flag), translation (cm), size (relative)."""
     if not est.ok:
         return None
-    e = pose_error(est, gt, default_symmetry(gt.category).kind == "continuous_y")
+    e = pose_error(est, gt, is_y_symmetric(gt.category))
     return {"rotation_deg": e.rotation_deg, "translation_cm": e.translation_cm,
             "size_rel": e.size_rel}
 

@@ -1,16 +1,13 @@
-"""The public value types: camera, frame, detection, prior, pose."""
+"""The public value types and rules: camera, frame, detection, prior, pose, pose error,
+symmetry."""
 
 from priorpose.core.camera import CameraIntrinsics
 from priorpose.core.detection import Detection
 from priorpose.core.frame import RGBDFrame
 from priorpose.core.pose import ObjectPose, PoseStatus
-from priorpose.core.prior import (
-    NOCS_CATEGORIES,
-    CategoryPrior,
-    Symmetry,
-    default_symmetry,
-    load_default_priors,
-)
+from priorpose.core.pose_error import PoseError, pose_error
+from priorpose.core.prior import NOCS_CATEGORIES, CategoryPrior, load_default_priors
+from priorpose.core.symmetry import SYMMETRIC_CATEGORIES, Symmetry, default_symmetry, is_y_symmetric
 
 __all__ = [
     "CameraIntrinsics",
@@ -18,9 +15,13 @@ __all__ = [
     "RGBDFrame",
     "ObjectPose",
     "PoseStatus",
+    "PoseError",
+    "pose_error",
     "NOCS_CATEGORIES",
     "CategoryPrior",
+    "SYMMETRIC_CATEGORIES",
     "Symmetry",
     "default_symmetry",
+    "is_y_symmetric",
     "load_default_priors",
 ]

@@ -129,7 +129,7 @@ angle=0.0°, score=0.90)
     def from_sRT(cls, category: str, sRT: np.ndarray, extents: np.ndarray,
                  score: float = 1.0) -> ObjectPose:
         """The pose of a NOCS box: ``sRT`` ``(4, 4)`` (scale folded in) and NOCS ``extents``
-        ``(3,)``, as in results pickles; the inverse of :attr:`sRT` with
+        ``(3,)``, as in results pickles; the inverse of :meth:`to_sRT` with
         ``extents = size / ||size||``.
 
         ``R = sR / cbrt(det sR)``, ``size = cbrt(det sR) * extents``. A block with
@@ -137,7 +137,7 @@ angle=0.0°, score=0.90)
         ``backend_failed`` failure.
 
         >>> p = ObjectPose("can", np.eye(3), [0, 0, 1.0], [0.06, 0.12, 0.06])
-        >>> q = ObjectPose.from_sRT("can", p.sRT, p.size / p.scale)
+        >>> q = ObjectPose.from_sRT("can", p.to_sRT(), p.size / p.scale)
         >>> bool(np.allclose(q.size, p.size) and np.allclose(q.translation, p.translation))
         True
         """
@@ -166,12 +166,27 @@ angle=0.0°, score=0.90)
         T[:3, :3], T[:3, 3] = self.rotation, self.translation
         return T
 
+    def to_sRT(self, scale: float | None = None) -> np.ndarray:
+        """``(4, 4)`` similarity ``[[scale R, t], [0, 1]]`` from NOCS coordinates to the camera
+        frame (NOCS ``RTs``, results pickles); :meth:`from_sRT` reads it back.
+
+        Args:
+            scale: the NOCS-to-metre factor folded into the rotation block; None (the
+                default) takes :attr:`scale` ``= ||size||``. A NOCS label's own ``scale``
+                differs from ``||size||`` by under a percent for the real models
+                (:mod:`priorpose.data.nocs_format`), so ground truth passes its label's.
+
+        >>> ObjectPose("can", np.eye(3), [0, 0, 1.0], [0.3, 0.4, 0.0]).to_sRT()[:3].tolist()
+        [[0.5, 0.0, 0.0, 0.0], [0.0, 0.5, 0.0, 0.0], [0.0, 0.0, 0.5, 1.0]]
+        """
+        T = self.T_cam_from_obj
+        T[:3, :3] *= self.scale if scale is None else scale
+        return T
+
     @property
     def sRT(self) -> np.ndarray:
-        """``(4, 4)`` similarity from NOCS coordinates to the camera frame (NOCS ``RTs``)."""
-        T = self.T_cam_from_obj
-        T[:3, :3] *= self.scale
-        return T
+        """``(4, 4)`` :meth:`to_sRT` with ``scale = ||size||``."""
+        return self.to_sRT()
 
     def nocs_to_cam(self, points_nocs: np.ndarray) -> np.ndarray:
         """Map ``(N, 3)`` NOCS points to ``(N, 3)`` camera-frame points (m)."""

@@ -10,17 +10,17 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 
 from priorpose.checks import check_shape
 from priorpose.core.files import make_readable
+from priorpose.core.symmetry import Symmetry, default_symmetry
 from priorpose.errors import InvalidInputError, UnknownCategoryError
 
 __all__ = [
     "NOCS_CATEGORIES",
-    "Symmetry",
+    "Symmetry",  # re-exported: the symmetry rule lives in priorpose.core.symmetry
     "CategoryPrior",
     "default_symmetry",
     "default_size_range",
@@ -33,58 +33,6 @@ __all__ = [
 NOCS_CATEGORIES: tuple[str, ...] = ("bottle", "bowl", "camera", "can", "laptop", "mug")
 
 DEFAULT_PRIOR_DIR = Path(__file__).resolve().parent.parent / "assets" / "priors"
-
-SymmetryKind = Literal["none", "continuous_y", "discrete"]
-
-
-@dataclass(frozen=True, eq=False)
-class Symmetry:
-    """The rotational symmetry of a category's canonical frame.
-
-    Attributes:
-        kind: ``"none"``, ``"continuous_y"`` (any rotation about the canonical y axis) or
-            ``"discrete"`` (the finite group in ``rotations``).
-        rotations: ``(K, 3, 3)`` for ``"discrete"``: the group elements, identity included.
-    """
-
-    kind: SymmetryKind = "none"
-    rotations: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        if self.kind not in ("none", "continuous_y", "discrete"):
-            raise InvalidInputError(
-                f"symmetry kind {self.kind!r} is not valid. Valid: "
-                "['none', 'continuous_y', 'discrete']"
-            )
-        if self.kind == "discrete":
-            if self.rotations is None:
-                raise InvalidInputError("a discrete symmetry needs its rotations (K, 3, 3)")
-            r = np.asarray(self.rotations, dtype=np.float64)
-            check_shape(r, "K 3 3", name="symmetry rotations")
-            object.__setattr__(self, "rotations", r)
-
-    def group(self, n_continuous: int = 36) -> np.ndarray:
-        """``(K, 3, 3)`` rotations of the group; continuous-y symmetry sampled ``n_continuous`` times."""
-        if self.kind == "none":
-            return np.eye(3)[None]
-        if self.kind == "discrete":
-            assert self.rotations is not None
-            return self.rotations
-        a = np.linspace(0, 2 * np.pi, n_continuous, endpoint=False)
-        c, s = np.cos(a), np.sin(a)
-        R = np.zeros((n_continuous, 3, 3))
-        R[:, 0, 0], R[:, 0, 2], R[:, 1, 1], R[:, 2, 0], R[:, 2, 2] = c, s, 1, -s, c
-        return R
-
-
-def default_symmetry(category: str) -> Symmetry:
-    """The NOCS benchmark's symmetry of a category: bottle, bowl, can about y; others none.
-
-    The mug is symmetric only when its handle is hidden; that is a per-view property handled
-    by the evaluation, not by the category.
-    """
-    return Symmetry("continuous_y") if category in ("bottle", "bowl", "can") else Symmetry()
-
 
 #: Plausible ``||s||`` (box diagonal, metres) of the NOCS categories: generous bounds (about
 #: 4x below and 3x above the REAL275/SynthNOCS objects) that catch a wrong depth unit or scale

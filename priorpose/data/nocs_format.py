@@ -58,6 +58,7 @@ from priorpose.core.detection import Detection
 from priorpose.core.files import make_readable
 from priorpose.core.frame import RGBDFrame, decode_encoded_depth
 from priorpose.core.images import as_rgb, read_image
+from priorpose.core.pose import ObjectPose
 from priorpose.core.prior import NOCS_CATEGORIES
 from priorpose.data import safe_pickle
 from priorpose.errors import DatasetError, PriorPoseError
@@ -119,23 +120,24 @@ class FrameRef:
         return self.prefix.parent / f"{self.prefix.name}_{suffix}"
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class NocsObject:
     """One annotated instance of a frame (the reader's ``GroundTruthObject``).
 
-    Pose fields are None for distractors and for objects of unlabeled frames.
+    The pose is None for distractors, for objects of unlabeled frames and for labels whose
+    NOCS extents are unknown (no ``size`` and no model).
 
     Attributes:
         instance_id: the value of the instance in ``instance_mask``.
         class_id: class id (1..K) in the frame's class table (:attr:`FrameRef.categories`),
             0 for a distractor.
         category: category name, None for a distractor.
-        rotation: ``(3, 3)`` NOCS to camera.
-        translation: ``(3,)`` m, camera frame.
-        scale: NOCS-to-metre factor (``||size||`` for synthetic data).
-        size: ``(3,)`` metric tight-box extents (m) = scale * NOCS extents.
-        handle_visible: for mugs, whether the handle is visible (True when not annotated).
         model_id: the instance's model name.
+        pose: the labelled pose (:class:`~priorpose.core.pose.ObjectPose`: rotation NOCS to
+            camera, translation (m), metric tight-box size (m) = ``scale`` * NOCS extents).
+        scale: the label's NOCS-to-metre factor (``||size||`` for synthetic data; within a
+            percent of it for the real models), None without a pose.
+        handle_visible: for mugs, whether the handle is visible (True when not annotated).
         is_distractor: a non-category object (class 0).
         model_points: ``(P, 3)`` canonical model points (NOCS) when the models file is found.
         bbox: ``(4,)`` ``(y1, x1, y2, x2)`` (x2, y2 exclusive) as in the labels, if known.
@@ -145,20 +147,40 @@ class NocsObject:
     instance_id: int
     class_id: int
     category: str | None
-    rotation: np.ndarray | None
-    translation: np.ndarray | None
-    scale: float | None
-    size: np.ndarray | None
-    handle_visible: bool
     model_id: str
-    is_distractor: bool
+    pose: ObjectPose | None = None
+    scale: float | None = None
+    handle_visible: bool = True
+    is_distractor: bool = False
     model_points: np.ndarray | None = None
     bbox: np.ndarray | None = None
     pose_source: str = "label"
 
     @property
     def has_pose(self) -> bool:
-        return self.rotation is not None and self.size is not None
+        return self.pose is not None
+
+    @property
+    def rotation(self) -> np.ndarray | None:
+        """``(3, 3)`` NOCS to camera (the pose's), None without a pose."""
+        return None if self.pose is None else self.pose.rotation
+
+    @property
+    def translation(self) -> np.ndarray | None:
+        """``(3,)`` m, camera frame (the pose's), None without a pose."""
+        return None if self.pose is None else self.pose.translation
+
+    @property
+    def size(self) -> np.ndarray | None:
+        """``(3,)`` metric tight-box extents (m) (the pose's), None without a pose."""
+        return None if self.pose is None else self.pose.size
+
+    def to_sRT(self) -> np.ndarray:
+        """``(4, 4)`` ``[[scale R, t], [0, 1]]`` with the label's own ``scale`` (the NOCS
+        benchmark's ground truth, :meth:`ObjectPose.to_sRT`)."""
+        if self.pose is None:
+            raise DatasetError(f"instance {self.instance_id} has no pose")
+        return self.pose.to_sRT(scale=self.scale)
 
 
 @dataclass(frozen=True, eq=False)
@@ -685,8 +707,8 @@ def read_frame(
         rows += [(i, class_ids[k], models[k]) for i, k in row_of.items() if i not in meta_ids]
     for inst_id, cls_id, model_id in rows:
         if cls_id == 0:
-            objects.append(NocsObject(inst_id, 0, None, None, None, None, None, True, model_id,
-                                      True, pose_source="none"))
+            objects.append(NocsObject(instance_id=inst_id, class_id=0, category=None,
+                                      model_id=model_id, is_distractor=True, pose_source="none"))
             continue
         if not 1 <= cls_id <= len(ref.categories):
             raise DatasetError(
@@ -719,8 +741,16 @@ def read_frame(
                     m = nocs_map[mask == inst_id]
                     ext = 2.0 * np.nanmax(np.abs(m), 0)
                 size, source = s * ext, "coord_fit"
-        objects.append(NocsObject(inst_id, cls_id, cat, R, t, s, size, handle, model_id, False,
-                                  pts, bbox, source))
+        pose = None
+        if R is not None and size is not None:
+            try:
+                pose = ObjectPose(cat, R, t, size)
+            except PriorPoseError as e:
+                raise DatasetError(f"{ref.prefix}: instance {inst_id}: {e}") from e
+        objects.append(NocsObject(instance_id=inst_id, class_id=cls_id, category=cat,
+                                  model_id=model_id, pose=pose,
+                                  scale=None if pose is None else s, handle_visible=handle,
+                                  model_points=pts, bbox=bbox, pose_source=source))
     dets = (_read_detections(ref.results_path, (H, W), ref.categories)
             if ref.results_path is not None else None)
     return NocsFrame(ref, frame, mask, nocs_map, objects, dets)

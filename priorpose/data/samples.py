@@ -32,10 +32,10 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from priorpose.core.prior import NOCS_CATEGORIES, CategoryPrior, default_symmetry
+from priorpose.core.prior import NOCS_CATEGORIES, CategoryPrior
+from priorpose.core.symmetry import default_symmetry, is_y_symmetric
 from priorpose.data.nocs_format import FrameRef, list_frames, read_frame
 from priorpose.errors import DatasetError, UnknownCategoryError
-from priorpose.eval.pose_errors import is_y_symmetric
 from priorpose.geometry.rotations import euler_xyz, rotation_about_axis
 from priorpose.observation import extract_observation
 

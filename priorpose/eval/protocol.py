@@ -14,10 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from priorpose.core import NOCS_CATEGORIES
+from priorpose.core.pose_error import pose_error
+from priorpose.core.symmetry import is_y_symmetric
 from priorpose.errors import InvalidInputError
 from priorpose.eval.boxes import IOU_VARIANTS, IouVariant, box_iou, symmetric_box_iou
 from priorpose.eval.matching import match_by_iou, match_by_pose, voc_ap
-from priorpose.eval.pose_errors import is_y_symmetric, pose_error
 from priorpose.eval.records import EvalRecord
 
 __all__ = [
@@ -27,7 +28,6 @@ __all__ = [
     "HEADLINE_METRICS",
     "IOU_POSE_THRESHOLD",
     "ObjectResult",
-    "size_error_rel",
     "EvalResult",
     "evaluate",
 ]
@@ -52,15 +52,6 @@ HEADLINE_METRICS: dict[str, tuple] = {
 #: Pose errors are computed for predictions and GTs matched at an IoU above this (0.1 in every
 #: published evaluation).
 IOU_POSE_THRESHOLD = 0.1
-
-
-def size_error_rel(pred_sRT: np.ndarray, pred_scales: np.ndarray, gt_sRT: np.ndarray,
-                   gt_scales: np.ndarray) -> float:
-    """Mean over the axes of ``|s_pred - s_gt| / s_gt`` for the metric box extents
-    ``s = cbrt(det(sR)) * scales`` (the per-object table's ``size_error_rel``)."""
-    ps = np.cbrt(np.linalg.det(pred_sRT[:3, :3])) * np.asarray(pred_scales, dtype=np.float64)
-    gs = np.cbrt(np.linalg.det(gt_sRT[:3, :3])) * np.asarray(gt_scales, dtype=np.float64)
-    return float(np.mean(np.abs(ps - gs) / np.maximum(gs, 1e-12)))
 
 
 @dataclass(frozen=True)
@@ -265,7 +256,7 @@ def evaluate(
             errors = np.zeros((len(keep_p), len(keep_g), 2))
             for a, p in enumerate(keep_p):
                 for b, g in enumerate(keep_g):
-                    errors[a, b] = pose_error(rec.pred_sRT[pi[p]], rec.gt_sRT[gi[g]], sym[g])
+                    errors[a, b] = pose_error(rec.pred_sRT[pi[p]], rec.gt_sRT[gi[g]], sym[g])[:2]
             pg_m, pp_m = match_by_pose(errors, deg_t, cm_t)
             pose_pm[c].append(pp_m)
             pose_sc[c].append(np.tile(scores[keep_p], (len(deg_t), len(cm_t), 1)))
@@ -279,9 +270,8 @@ def evaluate(
                     row = (gi[j], float(overlaps[a, j]), float(err[0]), float(err[1]))
                 else:
                     row = (-1, float("nan"), float("nan"), float("nan"))
-                size_err = (size_error_rel(rec.pred_sRT[p], rec.pred_scales[p],
-                                        rec.gt_sRT[gi[j]], rec.gt_scales[gi[j]])
-                            if j > -1 else float("nan"))
+                size_err = (pose_error(rec.pred_sRT[p], rec.gt_sRT[gi[j]], bool(sym[j]), (
+                    rec.pred_scales[p], rec.gt_scales[gi[j]])).size_rel if j > -1 else float("nan"))
                 objects.append(ObjectResult(rec.image_id, name, int(p), int(row[0]), *row[1:],
                                             float(rec.pred_scores[p]), size_err))
             for b, g in enumerate(gi):

@@ -146,7 +146,7 @@ def poses_to_arrays(
     """``(class_ids (K,), sRT (K, 4, 4), NOCS extents (K, 3), scores (K,))`` of poses, the
     class ids in the class table ``categories``."""
     ids = np.array([category_id(p.category, categories) for p in poses], dtype=np.int32)
-    sRT = np.array([p.sRT for p in poses], dtype=np.float64).reshape(-1, 4, 4)
+    sRT = np.array([p.to_sRT() for p in poses], dtype=np.float64).reshape(-1, 4, 4)
     ext = np.array(
         [p.size / p.scale if p.scale > 0 else np.zeros(3) for p in poses], dtype=np.float64
     ).reshape(-1, 3)

@@ -96,14 +96,6 @@ def mask_perturbation(spec: str | None) -> Callable[[np.ndarray], np.ndarray]:
     return lambda m: fn(m, iterations=int(n))
 
 
-def _gt_sRT(obj: Any) -> np.ndarray:
-    """``(4, 4)`` the labelled object's ``[[s R, t], [0, 1]]``."""
-    sRT = np.eye(4)
-    sRT[:3, :3] = obj.scale * np.asarray(obj.rotation)
-    sRT[:3, 3] = obj.translation
-    return sRT
-
-
 def run_dataset(
     data: str | Path, config: str | Path | Mapping[str, Any], checkpoint: str | Path | None = None,
     split: str = "test", limit: int | None = None, *, progress: bool = True,
@@ -215,7 +207,7 @@ def run_dataset(
         records.append(EvalRecord(
             pred.image_id,
             np.array([categories.index(o.category) + 1 for o in objs], dtype=np.int32),
-            np.stack([_gt_sRT(o) for o in objs]) if objs else np.zeros((0, 4, 4)),
+            np.stack([o.to_sRT() for o in objs]) if objs else np.zeros((0, 4, 4)),
             np.array([np.asarray(o.size) / o.scale for o in objs]).reshape(-1, 3),
             np.array([int(bool(o.handle_visible)) for o in objs], dtype=np.int32),
             pred.pred_class_ids, pred.pred_sRT, pred.pred_scales, pred.pred_scores,

@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from priorpose.eval.pose_errors import is_y_symmetric, pose_error
+from priorpose.core.pose_error import pose_error
+from priorpose.core.symmetry import is_y_symmetric
 
 __all__ = ["resampling_spread"]
 
@@ -70,7 +71,7 @@ def resampling_spread(
             for p, k in enumerate(gt_of):
                 cat = categories[int(rec.gt_class_ids[k]) - 1]
                 sym = is_y_symmetric(cat, bool(rec.gt_handle_visible[k]))
-                r, t = pose_error(rec.pred_sRT[p], rec.gt_sRT[k], symmetric=sym)
+                r, t, _ = pose_error(rec.pred_sRT[p], rec.gt_sRT[k], symmetric=sym)
                 per_object.setdefault((f, int(k)), []).append(
                     (np.asarray(rec.pred_sRT[p], np.float64), r <= 10 and t <= 5, cat))
     rows: dict[str, list[tuple[float, float, float, bool]]] = {}

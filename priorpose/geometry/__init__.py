@@ -1,7 +1,6 @@
 """Geometry helpers shared by backends, data, evaluation and grasping (numpy, float64)."""
 
 from priorpose.geometry.pnp import PnPResult, solve_pnp
-from priorpose.geometry.pose_error import PoseError, pose_error
 from priorpose.geometry.pose_update import (
     closest_rotation_about_y,
     fit_similarity_about_axis,
@@ -22,8 +21,6 @@ __all__ = [
     "fit_similarity_about_axis",
     "invert_similarity",
     "split_similarity",
-    "PoseError",
-    "pose_error",
     "farthest_point_sampling",
     "geodesic_angle_deg",
     "random_rotation",

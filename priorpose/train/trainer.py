@@ -534,7 +534,7 @@ def _pose_accuracy(outputs: Mapping[str, Any], batch: Mapping[str, Any],
                    hits: dict[str, list[bool]]) -> None:
     """Per-object pose accuracy at the NOCS thresholds (GT boxes, so no detection matching)."""
     try:
-        from priorpose.eval.pose_errors import pose_error
+        from priorpose.core.pose_error import pose_error
     except ImportError:
         return
     needed = ("rotation", "translation", "size")
@@ -549,7 +549,7 @@ def _pose_accuracy(outputs: Mapping[str, Any], batch: Mapping[str, Any],
             m[:3, :3] = s * src["rotation"][i].float().cpu().numpy()
             m[:3, 3] = src["translation"][i].float().cpu().numpy()
             mats.append(m)
-        deg, cm = pose_error(mats[0], mats[1], symmetric=bool(sym is not None and int(sym[i])))
+        deg, cm, _ = pose_error(mats[0], mats[1], symmetric=bool(sym is not None and int(sym[i])))
         for name, (d, c) in {"acc_5deg2cm": (5, 2), "acc_5deg5cm": (5, 5),
                              "acc_10deg2cm": (10, 2), "acc_10deg5cm": (10, 5)}.items():
             hits.setdefault(name, []).append(deg <= d and cm <= c)

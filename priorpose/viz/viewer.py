@@ -136,11 +136,12 @@ def _num(x: float | None) -> float | None:
 # ----------------------------------------------------------------------------- evaluations
 def _eval_rows(records: list, views: dict[tuple[str, int], ObjectView], iou: str,
                points: int) -> tuple[list[dict], list[dict]]:
+    from priorpose.core.pose_error import pose_error
+    from priorpose.core.symmetry import is_y_symmetric
     from priorpose.eval import evaluate
     from priorpose.eval.boxes import box_iou, symmetric_box_iou
     from priorpose.eval.failures import object_failures
-    from priorpose.eval.pose_errors import is_y_symmetric, pose_error
-    from priorpose.eval.protocol import IOU_POSE_THRESHOLD, ObjectResult, size_error_rel
+    from priorpose.eval.protocol import IOU_POSE_THRESHOLD, ObjectResult
     from priorpose.eval.results_io import result_stem
 
     with warnings.catch_warnings():  # classes without GT: irrelevant to per-object rows
@@ -179,9 +180,8 @@ def _eval_rows(records: list, views: dict[tuple[str, int], ObjectView], iou: str
             rot = cm = size = ov = float("nan")
             if np.linalg.det(rec.pred_sRT[p][:3, :3]) > 1e-12:
                 sym = is_y_symmetric(o.category, rec.gt_handle_visible[g])
-                rot, cm = pose_error(rec.pred_sRT[p], rec.gt_sRT[g], sym)
-                size = size_error_rel(rec.pred_sRT[p], rec.pred_scales[p], rec.gt_sRT[g],
-                                      rec.gt_scales[g])
+                rot, cm, size = pose_error(rec.pred_sRT[p], rec.gt_sRT[g], sym,
+                                           (rec.pred_scales[p], rec.gt_scales[g]))
                 fn = symmetric_box_iou if sym else box_iou
                 ov = float(fn(rec.pred_sRT[p], rec.gt_sRT[g], rec.pred_scales[p],
                               rec.gt_scales[g], iou))

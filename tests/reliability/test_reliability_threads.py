@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from priorpose import PoseEstimator
-from priorpose.core import CameraIntrinsics, Detection
-from priorpose.eval.pose_errors import pose_error
+from priorpose.core import CameraIntrinsics, Detection, pose_error
 
 K = CameraIntrinsics(577.5 / 2, 577.5 / 2, 319.5 / 2, 239.5 / 2, 320, 240)
 
@@ -49,7 +48,7 @@ def test_concurrent_predict_equals_serial_predict(frames, preset, exact):
             if exact:
                 np.testing.assert_array_equal(p.sRT, q.sRT)
             else:
-                r_err, t_err = pose_error(p.sRT, q.sRT, symmetric=False)
+                r_err, t_err, _ = pose_error(p.sRT, q.sRT, symmetric=False)
                 assert r_err < 0.5 and t_err < 0.2, (preset, p.category, r_err, t_err)
 
 
