@@ -22,6 +22,9 @@ demo: env
 test: env test-system-deps
 	$(VENV)/bin/ruff check priorpose plugins tests examples
 	OMP_NUM_THREADS=2 $(PY) -m pytest -q -p no:cacheprovider tests plugins/priorpose-geometric/tests
+	# the docstring examples (every module's >>> lines)
+	OMP_NUM_THREADS=2 $(PY) -m pytest -q -p no:cacheprovider --doctest-modules priorpose \
+	  plugins/priorpose-geometric/priorpose_geometric
 
 lint: env
 	$(VENV)/bin/ruff check priorpose plugins tests examples

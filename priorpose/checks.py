@@ -14,12 +14,16 @@ space-separated pattern. Symbols bind across calls that share a ``dims`` dict, s
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from typing import Any
+import dataclasses
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, TypeVar
 
 from priorpose.errors import InvalidInputError, ShapeError
 
-__all__ = ["check_shape", "check_finite", "check_known_keys"]
+__all__ = ["check_shape", "check_finite", "check_known_keys", "coerce_scalar",
+           "dataclass_from_dict"]
+
+T = TypeVar("T")
 
 
 def check_shape(x: Any, pattern: str, *, name: str, dims: dict[str, int] | None = None) -> None:
@@ -76,3 +80,86 @@ def check_known_keys(given: Iterable[str], valid: Iterable[str], *, where: str,
     if unknown:
         raise ConfigError(f"unknown key(s) {[prefix + k for k in unknown]} in {where}. "
                           f"Valid: {valid}")
+
+
+def dataclass_from_dict(cls: type[T], d: Mapping[str, Any], *, where: str | None = None,
+                        prefix: str = "",
+                        convert: Callable[[str, Any], Any] | None = None) -> T:
+    """Build the config dataclass ``cls`` from a plain mapping (YAML, JSON, a checkpoint).
+
+    The one way every config dataclass is read: the keys must be ``cls``'s fields (an unknown
+    key raises :class:`~priorpose.errors.ConfigError` naming it and listing the valid keys in
+    declaration order), each scalar is checked against its field's type
+    (:func:`coerce_scalar`), and a value the constructor refuses (its ``__post_init__``
+    checks, a missing required field) becomes a ``ConfigError`` too.
+
+    Args:
+        cls: a dataclass.
+        d: the mapping.
+        where: the config's name in messages (default: ``prefix`` or the class name).
+        prefix: the section (``"train"``): keys are named ``train.lr`` in messages.
+        convert: ``convert(key, value)`` applied after the scalar check, e.g. lists to the
+            tuples a frozen dataclass stores.
+
+    >>> from dataclasses import dataclass
+    >>> @dataclass
+    ... class Opt:
+    ...     lr: float = 1e-3
+    ...     steps: int = 10
+    >>> dataclass_from_dict(Opt, {"lr": "3e-4"})
+    Opt(lr=0.0003, steps=10)
+    >>> dataclass_from_dict(Opt, {"lrr": 1}, prefix="train")
+    Traceback (most recent call last):
+    ...
+    priorpose.errors.ConfigError: unknown key(s) ['train.lrr'] in train. Valid: ['lr', 'steps']
+    """
+    from priorpose.errors import ConfigError
+
+    name = where or prefix or cls.__name__
+    if not isinstance(d, Mapping):
+        raise ConfigError(f"config {name!r} must be a mapping, got {type(d).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    dot = f"{prefix}." if prefix else ""
+    check_known_keys(d, list(fields), where=name, prefix=dot)
+    kwargs = {}
+    for k, v in d.items():
+        t = fields[k].type  # a string under ``from __future__ import annotations``
+        v = coerce_scalar(dot + k, t if isinstance(t, str) else getattr(t, "__name__", str(t)), v)
+        kwargs[k] = convert(k, v) if convert is not None else v
+    try:
+        return cls(**kwargs)
+    except TypeError as e:
+        raise ConfigError(f"invalid {name} config: {e}") from None
+
+
+def coerce_scalar(key: str, type_name: str, value: Any) -> Any:
+    """Check/convert a scalar to its field's annotated type ``type_name`` (``"float"``,
+    ``"int | None"``, ...): YAML reads ``3e-4`` as a string, ``1`` for a float field as an
+    int; a bool or str field refuses other types. Other annotations pass the value through.
+
+    >>> coerce_scalar("train.lr", "float", "3e-4"), coerce_scalar("steps", "int", 2.0)
+    (0.0003, 2)
+    """
+    from priorpose.errors import ConfigError
+
+    base = type_name.replace(" | None", "").strip()
+    if value is None and "None" in type_name:
+        return None
+    try:
+        if base == "float" and not isinstance(value, bool):
+            return float(value)
+        if base == "int" and not isinstance(value, bool) and float(value) == int(float(value)):
+            return int(float(value))
+    except (TypeError, ValueError):
+        pass
+    else:
+        if base not in ("float", "int"):
+            if base == "bool" and not isinstance(value, bool):
+                raise ConfigError(f"{key} must be true or false, got {value!r}")
+            if base == "str" and not isinstance(value, str):
+                raise ConfigError(f"{key} must be a string, got {value!r}")
+            if base.startswith("list") and not isinstance(value, list):
+                raise ConfigError(f"{key} must be a list, got {value!r}")
+            return value
+    raise ConfigError(f"{key} must be {'a number' if base == 'float' else 'an integer'}, "
+                      f"got {value!r}")

@@ -1,5 +1,6 @@
 """The PoseEstimator API: config handling, batching, per-object failures, stages."""
 
+import dataclasses
 import types
 
 import numpy as np
@@ -135,6 +136,27 @@ def test_config_errors(prior_dir, tmp_path):
     assert cfg.priors == str(tmp_path / "priors")  # relative to the config file
 
 
+def test_every_stage_is_selected_by_name():
+    """backend, segmenter, classifier and refine all take ``{name: ..., **params}``; the
+    refiner's old ``method`` key still works with a DeprecationWarning, and with ``name``
+    present ``method`` is the refiner's own parameter (ICP's)."""
+    from priorpose.estimator.config import EstimatorConfig
+
+    cfg = EstimatorConfig.from_dict({"backend": {"name": "geometric"}, "refine": {
+        "name": "icp", "method": "point_to_point"}, "segmenter": {"name": "tabletop"}})
+    assert cfg.refine.name == "icp" and cfg.refine.params == {"method": "point_to_point"}
+    assert cfg.to_dict()["refine"] == {"name": "icp", "method": "point_to_point"}
+    assert EstimatorConfig.from_dict(cfg.to_dict()) == dataclasses.replace(cfg, source="")
+    with pytest.warns(DeprecationWarning, match=r"refine.*\{name: 'align'\}"):
+        old = EstimatorConfig.from_dict({"refine": {"method": "align", "max_iterations": 3}})
+    assert old.refine.name == "align" and old.refine.params == {"max_iterations": 3}
+    assert old.to_dict()["refine"] == {"name": "align", "max_iterations": 3}
+    with pytest.raises(ConfigError, match="refine needs a 'name' key"):
+        EstimatorConfig.from_dict({"refine": {"with_scale": True}})
+    with pytest.raises(ConfigError, match="segmenter needs a 'name' key"):
+        EstimatorConfig.from_dict({"segmenter": {"method": "tabletop"}})  # refine only
+
+
 def test_input_errors(prior_dir, scene, small_camera):
     frame, masks = scene
     est = _est(prior_dir, segmenter=None)
@@ -264,7 +286,7 @@ def test_a_misbehaving_refiner_costs_only_its_object_the_refinement(prior_dir, s
     frame, masks = scene
     plain = _bad_est(prior_dir).predict(frame, [Detection(masks[0], "mug"),
                                                 Detection(masks[1], "can")])
-    est = _bad_est(prior_dir, refine={"method": "bad", "mode": mode})
+    est = _bad_est(prior_dir, refine={"name": "bad", "mode": mode})
     mug, can = est.predict(frame, [Detection(masks[0], "mug"), Detection(masks[1], "can")])
     assert mug.ok and can.ok
     np.testing.assert_allclose(mug.translation, plain[0].translation + 0.01)  # refined

@@ -45,3 +45,28 @@ def test_overrides_parse_yaml_values():
     assert apply_overrides({}, ["a.b.c=1"]) == {"a": {"b": {"c": 1}}}
     with pytest.raises(ConfigError, match="key.sub=value"):
         apply_overrides({}, ["nonsense"])
+
+
+def test_config_dataclasses_are_read_by_one_helper():
+    """Data, train, loss and classifier configs: unknown keys name the key and list the valid
+    ones in field order; scalars are checked against the field's type."""
+    import dataclasses
+
+    from priorpose.checks import dataclass_from_dict
+    from priorpose.classify.model import ClassifierConfig
+    from priorpose.losses import LossConfig
+    from priorpose.train.config import DataConfig, TrainConfig
+
+    for cls, where in ((DataConfig, "data"), (TrainConfig, "train"), (LossConfig, "loss"),
+                       (ClassifierConfig, "classifier config")):
+        valid = [f.name for f in dataclasses.fields(cls)]
+        with pytest.raises(ConfigError) as e:
+            (cls.from_dict({"nope": 1}) if hasattr(cls, "from_dict")
+             else dataclass_from_dict(cls, {"nope": 1}, prefix=where))
+        assert "nope" in str(e.value) and f"Valid: {valid}" in str(e.value)
+    assert dataclass_from_dict(TrainConfig, {"lr": "3e-4", "steps": 5.0}).lr == 3e-4
+    with pytest.raises(ConfigError, match="train.augment|data.augment"):
+        dataclass_from_dict(DataConfig, {"augment": "yes"}, prefix="data")
+    assert ClassifierConfig.from_dict({"point_widths": [8, 16]}).point_widths == (8, 16)
+    with pytest.raises(ConfigError, match="must be a mapping"):
+        dataclass_from_dict(LossConfig, ["w_nocs"], prefix="loss")

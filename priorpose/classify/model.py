@@ -11,8 +11,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from priorpose.checks import dataclass_from_dict
 from priorpose.core.prior import NOCS_CATEGORIES
-from priorpose.errors import CheckpointError, ConfigError, ShapeError
+from priorpose.errors import CheckpointError, ShapeError
 
 __all__ = ["ClassifierConfig", "CategoryClassifier", "normalize_observation", "load_classifier"]
 
@@ -39,12 +40,10 @@ class ClassifierConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClassifierConfig:
-        """From a JSON dict; unknown keys raise ConfigError listing the valid ones."""
-        valid = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(d) - set(valid))
-        if unknown:
-            raise ConfigError(f"unknown classifier config key(s) {unknown}. Valid: {valid}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        """From a JSON dict (lists become tuples); unknown keys raise ConfigError listing the
+        valid ones (:func:`~priorpose.checks.dataclass_from_dict`)."""
+        return dataclass_from_dict(cls, d, where="classifier config",
+                                   convert=lambda _, v: tuple(v) if isinstance(v, list) else v)
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v

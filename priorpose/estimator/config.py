@@ -1,18 +1,23 @@
 """The estimator configuration: which backend, priors, checkpoint and stages to use.
 
 A configuration is a YAML/TOML file, a dict, or a preset name (``priorpose/configs/presets``).
-Component entries take a name alone or a mapping with the name and the component's own
-parameters::
+Every stage (backend, segmenter, classifier, refine) is selected the same way: by a name
+alone, or by a mapping with ``name`` and the component's own parameters::
 
     backend: {name: geometric, icp_iterations: 30}
     segmenter: tabletop
-    refine: {method: icp, with_scale: true}
+    refine: {name: icp, with_scale: true}
+
+``refine: {method: icp}`` (the earlier key) is still read, with a ``DeprecationWarning``;
+in a mapping that has ``name``, ``method`` is the component's own parameter (the ICP refiner's
+``method``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import tomllib
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,15 +33,32 @@ __all__ = ["ComponentConfig", "EstimatorConfig", "PRESET_DIR", "available_preset
 PRESET_DIR = Path(__file__).resolve().parent.parent / "configs" / "presets"
 
 
+#: Stages whose old configs named the component under another key: ``refine: {method: ...}``.
+_DEPRECATED_NAME_KEYS: dict[str, str] = {"refine": "method"}
+
+
 @dataclass(frozen=True)
 class ComponentConfig:
-    """A registered component by name, with its keyword parameters."""
+    """A registered component by name, with its keyword parameters.
+
+    Attributes:
+        name: the component's name in its stage's registry (``priorpose backends`` lists them).
+        params: the keyword parameters its factory gets.
+    """
 
     name: str
     params: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def parse(cls, value: Any, where: str, name_key: str = "name") -> ComponentConfig | None:
+    def parse(cls, value: Any, where: str) -> ComponentConfig | None:
+        """A stage's entry: None/False (no stage), a name, or ``{name: ..., **params}``.
+
+        Raises:
+            ConfigError: a mapping without ``name`` or with a non-string name, or another type.
+
+        >>> ComponentConfig.parse({"name": "icp", "with_scale": True}, "refine")
+        ComponentConfig(name='icp', params={'with_scale': True})
+        """
         if value is None or value is False:
             return None
         if isinstance(value, str):
@@ -45,16 +67,24 @@ class ComponentConfig:
             return value
         if isinstance(value, Mapping):
             d = dict(value)
-            if name_key not in d:
-                raise ConfigError(f"{where} needs a {name_key!r} key, got keys {sorted(d)}")
-            name = d.pop(name_key)
+            old = _DEPRECATED_NAME_KEYS.get(where)
+            key = "name"
+            if "name" not in d and old is not None and old in d:
+                warnings.warn(f"{where}: {{{old}: {d[old]!r}}} is deprecated; select the "
+                              f"component with {{name: {d[old]!r}}}", DeprecationWarning,
+                              stacklevel=4)
+                key = old
+            if key not in d:
+                raise ConfigError(f"{where} needs a 'name' key, got keys {sorted(d)}")
+            name = d.pop(key)
             if not isinstance(name, str):
-                raise ConfigError(f"{where}.{name_key} must be a string, got {name!r}")
+                raise ConfigError(f"{where}.{key} must be a string, got {name!r}")
             return cls(name, d)
         raise ConfigError(f"{where} must be a name or a mapping, got {type(value).__name__}")
 
-    def to_dict(self, name_key: str = "name") -> dict[str, Any]:
-        return {name_key: self.name, **self.params}
+    def to_dict(self) -> dict[str, Any]:
+        """``{name: ..., **params}``, which :meth:`parse` reads back."""
+        return {"name": self.name, **self.params}
 
 
 @dataclass(frozen=True)
@@ -71,7 +101,7 @@ class EstimatorConfig:
         categories: restrict to these categories (None: every category with a prior).
         segmenter: proposes masks when ``predict`` gets no detections (None: masks required).
         classifier: labels class-agnostic detections (None: categories required).
-        refine: optional refinement stage, e.g. ``{method: icp}``.
+        refine: optional refinement stage, e.g. ``{name: icp}``.
         n_points: observed points per object (a learned backend may impose its own).
         crop_size: side of the image crop (a learned backend may impose its own).
         min_points: objects with fewer valid depth pixels get status ``too_few_points``.
@@ -116,11 +146,9 @@ class EstimatorConfig:
         if backend is None:
             raise ConfigError("backend is required")
         kw["backend"] = backend
-        for key in ("segmenter", "classifier"):
+        for key in ("segmenter", "classifier", "refine"):
             if key in kw:
                 kw[key] = ComponentConfig.parse(kw[key], key)
-        if "refine" in kw:
-            kw["refine"] = ComponentConfig.parse(kw["refine"], "refine", name_key="method")
         for key in ("n_points", "crop_size", "min_points", "seed"):
             if key in kw and (not isinstance(kw[key], int) or isinstance(kw[key], bool)
                               or kw[key] < (0 if key == "seed" else 1)):
@@ -167,7 +195,7 @@ class EstimatorConfig:
         for k in self.keys():
             v = getattr(self, k)
             if isinstance(v, ComponentConfig):
-                v = v.to_dict("method" if k == "refine" else "name")
+                v = v.to_dict()
             elif isinstance(v, tuple):
                 v = list(v)
             elif isinstance(v, dict):

@@ -140,7 +140,7 @@ class PoseEstimator:
             "priorpose_version": __version__,
             "model": model,
             "backend": cfg.backend.to_dict(),
-            "refine": None if cfg.refine is None else cfg.refine.to_dict("method"),
+            "refine": None if cfg.refine is None else cfg.refine.to_dict(),
             "segmenter": None if cfg.segmenter is None else cfg.segmenter.name,
             "classifier": None if cfg.classifier is None else cfg.classifier.name,
             "config": cfg.source,

@@ -9,7 +9,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from priorpose.checks import check_known_keys
+from priorpose.checks import dataclass_from_dict
 from priorpose.errors import InvalidInputError
 from priorpose.losses.chamfer import chamfer_squared
 from priorpose.losses.consistency import camera_consistency, canonical_consistency
@@ -61,9 +61,9 @@ class LossConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> LossConfig:
-        """Build from a plain dict; unknown keys raise :class:`ConfigError` listing the valid."""
-        check_known_keys(d, [f.name for f in dataclasses.fields(cls)], where="loss config")
-        return cls(**d)
+        """Build from a plain dict; unknown keys raise :class:`ConfigError` listing the valid
+        (:func:`~priorpose.checks.dataclass_from_dict`)."""
+        return dataclass_from_dict(cls, d, where="loss config")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

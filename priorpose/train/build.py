@@ -11,8 +11,9 @@ from typing import TYPE_CHECKING, Any
 from torch import nn
 from torch.utils.data import Dataset
 
+from priorpose.checks import dataclass_from_dict
 from priorpose.errors import ConfigError
-from priorpose.train.config import DataConfig, RunConfig, dataclass_from_dict
+from priorpose.train.config import DataConfig, RunConfig
 
 if TYPE_CHECKING:
     from priorpose.data.samples import ObjectSampleDataset

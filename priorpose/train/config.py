@@ -26,14 +26,13 @@ from typing import Any
 
 import yaml
 
-from priorpose.checks import check_known_keys
+from priorpose.checks import dataclass_from_dict
 from priorpose.errors import ConfigError, UnknownNameError
 
 __all__ = [
     "DataConfig",
     "TrainConfig",
     "RunConfig",
-    "dataclass_from_dict",
     "apply_overrides",
     "list_train_configs",
     "load_run_config",
@@ -234,50 +233,6 @@ class RunConfig:
             "loss": self.loss,
             "train": dataclasses.asdict(self.train),
         }))
-
-
-def dataclass_from_dict(cls: type, d: dict[str, Any], prefix: str = "") -> Any:
-    """Build dataclass ``cls`` from ``d``; unknown keys raise ConfigError listing valid keys.
-
-    A ``cls.from_dict`` (the model and loss owners' convention) is used when present.
-    """
-    if not isinstance(d, dict):
-        raise ConfigError(f"config section {prefix or cls.__name__!r} must be a mapping")
-    if hasattr(cls, "from_dict") and cls not in (DataConfig, TrainConfig):
-        return cls.from_dict(d)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    check_known_keys(d, sorted(fields), where=cls.__name__, prefix=f"{prefix}." if prefix else "")
-    kwargs = {k: _coerce(f"{prefix}.{k}" if prefix else k, str(fields[k].type), v)
-              for k, v in d.items()}
-    try:
-        return cls(**kwargs)
-    except TypeError as e:
-        raise ConfigError(f"invalid {prefix or cls.__name__} config: {e}") from None
-
-
-def _coerce(key: str, type_name: str, value: Any) -> Any:
-    """Check/convert a scalar to its field's type (YAML reads ``3e-4`` as a string)."""
-    base = type_name.replace(" | None", "").strip()
-    if value is None and "None" in type_name:
-        return None
-    try:
-        if base == "float" and not isinstance(value, bool):
-            return float(value)
-        if base == "int" and not isinstance(value, bool) and float(value) == int(float(value)):
-            return int(float(value))
-    except (TypeError, ValueError):
-        pass
-    else:
-        if base not in ("float", "int"):
-            if base == "bool" and not isinstance(value, bool):
-                raise ConfigError(f"{key} must be true or false, got {value!r}")
-            if base == "str" and not isinstance(value, str):
-                raise ConfigError(f"{key} must be a string, got {value!r}")
-            if base.startswith("list") and not isinstance(value, list):
-                raise ConfigError(f"{key} must be a list, got {value!r}")
-            return value
-    raise ConfigError(f"{key} must be {'a number' if base == 'float' else 'an integer'}, "
-                      f"got {value!r}")
 
 
 def apply_overrides(d: dict[str, Any], overrides: list[str]) -> dict[str, Any]:

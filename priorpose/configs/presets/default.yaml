@@ -8,7 +8,7 @@ checkpoint: ../../assets/models/priorpose-cpu-small.safetensors
 priors: default
 segmenter: tabletop
 classifier: learned
-refine: {method: align}
+refine: {name: align}
 n_points: 1024
 crop_size: 224
 min_points: 32

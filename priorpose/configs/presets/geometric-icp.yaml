@@ -4,4 +4,4 @@
 backend: geometric
 priors: default
 segmenter: tabletop
-refine: {method: icp}
+refine: {name: icp}

@@ -5,4 +5,4 @@ checkpoint: ../../assets/models/priorpose-cpu-small.safetensors
 priors: default
 segmenter: tabletop
 classifier: learned
-refine: {method: align}
+refine: {name: align}

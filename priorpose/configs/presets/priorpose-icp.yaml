@@ -4,4 +4,4 @@ checkpoint: ../../assets/models/priorpose-cpu-small.safetensors
 priors: default
 segmenter: tabletop
 classifier: learned
-refine: {method: icp}
+refine: {name: icp}
