@@ -3,8 +3,10 @@ objects, and time the runtimes (``priorpose export``, ``priorpose bench runtime`
 
 A *model* is named the way every other command names one: an estimator preset or config file
 whose backend has a network (``priorpose``, ``default``, ``priorpose-align``, ...; its
-``checkpoint`` is the weights), or a checkpoint path (an inference ``.safetensors``, a
-checkpoint folder or a run folder; the backend follows the checkpoint's variant).
+``model`` or ``checkpoint`` gives the weights), a registered model name
+(``priorpose.cpu-small-v4``, :mod:`priorpose.models.registry`), or a checkpoint path (an
+inference ``.safetensors``, a checkpoint folder or a run folder; the backend follows the
+checkpoint's variant).
 
 The check feeds the network what :meth:`PoseEstimator.predict` feeds it: the objects of
 rendered frames (:mod:`priorpose.synth`, or a NOCS-format folder's frames with their ground-truth

@@ -15,8 +15,45 @@ from PIL import Image
 
 from priorpose.checks import check_shape
 from priorpose.core.camera import CameraIntrinsics
+from priorpose.errors import ConfigError
 
-__all__ = ["ObjectObservation", "square_crop_window", "extract_observation"]
+__all__ = ["ObservationSpec", "ObjectObservation", "square_crop_window", "extract_observation"]
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """What a backend is fed per object: the observation contract.
+
+    A learned backend imposes the spec its network was trained with (``Backend.observation_spec``,
+    owned by the model's record in :mod:`priorpose.models.registry` or its checkpoint's header);
+    a backend without one takes the estimator config's ``n_points``/``crop_size``.
+
+    The defaults are those of a backend without a spec (the estimator config's defaults).
+
+    Attributes:
+        n_points: ``N`` observed points sampled per object.
+        crop_size: side ``S`` of the square RGB crop (pixels).
+        outlier_factor: mask-pixel outlier removal (:func:`extract_observation`); None: off.
+    """
+
+    n_points: int = 1024
+    crop_size: int = 224
+    outlier_factor: float | None = None
+
+    def __post_init__(self) -> None:
+        for key in ("n_points", "crop_size"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"observation {key} must be a positive integer, got {v!r}")
+        of = self.outlier_factor
+        if of is not None and (isinstance(of, bool) or not isinstance(of, (int, float))
+                               or not of > 1.0):
+            raise ConfigError(f"observation outlier_factor must be a number > 1 or null, got {of!r}")
+
+    def describe(self) -> str:
+        """``"512 pts, 96 px"`` (plus ``", outliers > 2.5x"`` when removal is on)."""
+        out = f"{self.n_points} pts, {self.crop_size} px"
+        return out if self.outlier_factor is None else f"{out}, outliers > {self.outlier_factor:g}x"
 
 
 @dataclass(frozen=True, eq=False)

@@ -6,7 +6,6 @@ import torch
 from priorpose.errors import ConfigError, InvalidInputError, UnknownNameError
 from priorpose.losses import LossConfig, PriorPoseLoss
 from priorpose.models import (
-    IMAGE_ENCODERS,
     PRESETS,
     ModelConfig,
     PriorPoseNet,
@@ -110,12 +109,16 @@ def test_missing_prior_and_wrong_prior_count():
 
 
 def test_image_encoder_registry_and_errors():
-    assert set(IMAGE_ENCODERS) == {"cnn", "dinov2"}
+    from priorpose.errors import UnknownNameError
+    from priorpose.plugin import get_components
+
+    # one registry: the plugin registry, which the built-ins fill through the plugin hook
+    assert {"cnn", "dinov2"} <= set(get_components().image_encoders.names())
     enc = build_image_encoder("cnn", {"out_channels": 5, "width": 8})
     assert enc(torch.rand(1, 3, 32, 32)).shape == (1, 5, 4, 4)
     with pytest.raises(ConfigError, match="out_channels"):
         build_image_encoder("cnn", {"channels": 5})
-    with pytest.raises(ConfigError, match="cnn"):
+    with pytest.raises(UnknownNameError, match="image encoder 'resnet'.*cnn"):
         build_image_encoder("resnet")
 
     class Reg:

@@ -30,8 +30,11 @@ def estimator():
 
 
 def test_shipped_checkpoint_verifies_and_is_small():
-    cfg = load_config("priorpose")
-    path = (PRESET_DIR / cfg.checkpoint).resolve()
+    from priorpose.models.registry import get_model
+
+    cfg = load_config("priorpose")  # names the model; the model's record names the file
+    path = get_model(cfg.model).weights.path
+    assert path.parent == (PRESET_DIR / "../../assets/models").resolve()
     assert path.stat().st_size < 20 * 2**20
     state, config = load_checkpoint(path)  # checks the SHA-256 sidecar
     assert config["model"]["variant"] == "joint" and len(state) > 10

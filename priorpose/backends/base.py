@@ -11,7 +11,7 @@ from priorpose.core.detection import Detection
 from priorpose.core.frame import RGBDFrame
 from priorpose.core.pose import ObjectPose
 from priorpose.core.prior import CategoryPrior
-from priorpose.observation import ObjectObservation
+from priorpose.observation import ObjectObservation, ObservationSpec
 
 __all__ = ["ObservationBatch", "Backend", "Segmenter", "Classifier", "Refiner"]
 
@@ -68,6 +68,14 @@ class Backend(abc.ABC):
 
     #: the registered name, for messages and reports
     name: str = "backend"
+
+    @property
+    def observation_spec(self) -> ObservationSpec | None:
+        """The observation this backend must be fed (a learned backend: what its network was
+        trained on), or None when it takes any (the estimator then uses its config's
+        ``n_points``/``crop_size``/``outlier_factor``). The estimator reads it; it never
+        declares sizes of its own for a backend that has a spec."""
+        return None
 
     @abc.abstractmethod
     def estimate(self, batch: ObservationBatch) -> list[ObjectPose]:

@@ -23,16 +23,16 @@ from priorpose.models.export import (
     export_onnx,
     weights_fingerprint,
 )
-from priorpose.models.image_encoders import IMAGE_ENCODERS, ImageEncoder
-from priorpose.models.priorpose_net import ModelConfig, PriorPoseNet, get_preset
+from priorpose.models.priorpose_net import PriorPoseNet, get_preset
+from priorpose.models.registry import FAMILIES, create_network, family_of_variant
 from priorpose.models.umeyama import umeyama_batched
+from priorpose.observation import ObservationSpec
 
 __all__ = ["NeuralBackend", "BACKEND_VARIANTS", "RUNTIMES", "build_network", "onnx_cache_path",
            "register_neural_backends"]
 
-#: registered backend name -> model variant
-BACKEND_VARIANTS = {"priorpose": "joint", "priorpose-serial": "serial",
-                    "priorpose-noprior": "noprior"}
+#: registered backend name -> model variant (the model families of the registry)
+BACKEND_VARIANTS = FAMILIES
 #: what runs the network: PyTorch, or its ONNX export in onnxruntime
 RUNTIMES = ("torch", "onnxruntime")
 #: batch of the ONNX graph the backend exports for itself: 1 runs a frame's objects one call
@@ -55,11 +55,13 @@ class NeuralBackend(Backend):
         onnx_file: with ``runtime="onnxruntime"``: an ``.onnx`` file exported from ``net``'s
             weights (``priorpose export``); None exports ``net`` once into the cache
             (:func:`onnx_cache_path`) and reuses that file afterwards.
+        outlier_factor: the mask-pixel outlier removal ``net`` was trained with (part of its
+            :attr:`observation_spec`; None: off).
     """
 
     def __init__(self, net: PriorPoseNet, device: str = "cpu", name: str = "priorpose",
                  batch_size: int = 16, pose_source: str = "regressor", runtime: str = "torch",
-                 onnx_file: str | Path | None = None):
+                 onnx_file: str | Path | None = None, outlier_factor: float | None = None):
         if pose_source not in ("regressor", "umeyama"):
             raise ConfigError(f"pose_source {pose_source!r} is not valid. Valid: "
                               "['regressor', 'umeyama']")
@@ -78,16 +80,24 @@ class NeuralBackend(Backend):
         self.runtime = runtime
         self.onnx: OnnxRuntimeNetwork | None = (
             _onnx_network(self.net, onnx_file) if runtime == "onnxruntime" else None)
+        self._observation = ObservationSpec(int(net.cfg.n_obs), int(net.cfg.crop_size),
+                                            outlier_factor)
+
+    @property
+    def observation_spec(self) -> ObservationSpec:
+        """What the network was trained on: ``n_obs`` points and ``crop_size`` crops of its
+        config, and its training data's outlier removal (the estimator reads it)."""
+        return self._observation
 
     @property
     def n_points(self) -> int:
-        """Observed points per object the network was trained with (the estimator uses it)."""
-        return int(self.net.cfg.n_obs)
+        """``observation_spec.n_points``."""
+        return self._observation.n_points
 
     @property
     def crop_size(self) -> int:
-        """Side of the image crop the network was trained with (the estimator uses it)."""
-        return int(self.net.cfg.crop_size)
+        """``observation_spec.crop_size``."""
+        return self._observation.crop_size
 
     @torch.no_grad()
     def estimate(self, batch: ObservationBatch) -> list[ObjectPose]:
@@ -197,19 +207,9 @@ def _onnx_network(net: PriorPoseNet, onnx_file: str | Path | None) -> OnnxRuntim
 
 def build_network(config: dict[str, Any], context: Any = None) -> PriorPoseNet:
     """A network from a checkpoint's config: either the run config (its ``model`` section) or a
-    model config dict. Image encoders not built in are built from the plugin registry."""
-    section = config.get("model", config) if isinstance(config.get("model"), dict) else config
-    section = {k: v for k, v in section.items() if not k.startswith("_")}
-    preset = section.pop("preset", None)
-    base = get_preset(preset).to_dict() if preset is not None else {}
-    cfg = ModelConfig.from_dict({**base, **section})
-    encoder: ImageEncoder | None = None
-    if cfg.image_encoder not in IMAGE_ENCODERS:
-        from priorpose.plugin import get_components
-
-        encoder = get_components().image_encoders.build(cfg.image_encoder,
-                                                        cfg.image_encoder_params, context)
-    return PriorPoseNet(cfg, image_encoder=encoder)
+    model config dict (:func:`~priorpose.models.registry.create_network`; its image encoder
+    comes from the plugin registry)."""
+    return create_network(config, context)
 
 
 def _make_factory(name: str, variant: str):
@@ -233,6 +233,7 @@ def _make_factory(name: str, variant: str):
             torch.manual_seed(int(getattr(context, "seed", 0)))
             net = PriorPoseNet(get_preset(preset).replace(variant=variant))
             return NeuralBackend(net, device, name, batch_size, pose_source, runtime, onnx_file)
+        from priorpose.models.registry import observation_spec_of
         from priorpose.train.checkpoint import load_checkpoint, load_state_dict_into
 
         state, config = load_checkpoint(ckpt)
@@ -243,16 +244,14 @@ def _make_factory(name: str, variant: str):
         if net.cfg.variant != variant:
             raise CheckpointError(f"checkpoint {ckpt} holds a {net.cfg.variant!r} model; backend "
                                   f"{name!r} needs {variant!r} (use backend "
-                                  f"{_name_of(net.cfg.variant)!r})")
+                                  f"{family_of_variant(net.cfg.variant)!r})")
         load_state_dict_into(net, state, source=f"checkpoint {ckpt}")
-        return NeuralBackend(net, device, name, batch_size, pose_source, runtime, onnx_file)
+        observation = observation_spec_of(config)
+        return NeuralBackend(net, device, name, batch_size, pose_source, runtime, onnx_file,
+                             observation.outlier_factor)
 
     factory.__name__ = f"{name.replace('-', '_')}_backend"
     return factory
-
-
-def _name_of(variant: str) -> str:
-    return next(n for n, v in BACKEND_VARIANTS.items() if v == variant)
 
 
 _DESCRIPTIONS = {

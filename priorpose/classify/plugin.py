@@ -7,9 +7,21 @@ from pathlib import Path
 from priorpose.plugin.registry import BuildContext, Registry
 from priorpose.plugin.spec import hookimpl
 
-#: Where the shipped classifier weights live (with a ``.sha256`` sidecar).
-DEFAULT_CHECKPOINT = (Path(__file__).resolve().parent.parent / "assets" / "models"
-                      / "classifier.safetensors")
+
+def default_checkpoint(context: BuildContext) -> Path:
+    """The classifier released with the configured model (``context.model``), else with the
+    default model (:data:`~priorpose.models.registry.DEFAULT_MODEL`): the model record owns it.
+    """
+    from priorpose.models.registry import DEFAULT_MODEL, get_model
+
+    for name in (context.model, DEFAULT_MODEL):
+        weights = get_model(name).classifier if name is not None else None
+        if weights is not None:
+            return weights.path
+    from priorpose.errors import CheckpointError
+
+    raise CheckpointError(f"models {context.model!r} and {DEFAULT_MODEL!r} have no released "
+                          "classifier: pass checkpoint=PATH")
 
 
 def build_learned_classifier(context: BuildContext, checkpoint: str | None = None,
@@ -19,13 +31,14 @@ def build_learned_classifier(context: BuildContext, checkpoint: str | None = Non
     Args:
         context: build context; its ``priors`` restrict the answers to known categories and
             its ``device`` is the default device.
-        checkpoint: weights file; default ``priorpose/assets/models/classifier.safetensors``.
+        checkpoint: weights file; default the one released with the configured model
+            (:func:`default_checkpoint`: ``priorpose/assets/models/classifier.safetensors``).
         device: torch device (default the context's).
     """
     from priorpose.classify.learned import LearnedClassifier
     from priorpose.errors import CheckpointError
 
-    path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+    path = Path(checkpoint) if checkpoint else default_checkpoint(context)
     if not path.is_file():
         raise CheckpointError(
             f"classifier checkpoint {path} does not exist. Train one with "

@@ -19,7 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "output difference (exit status 1 above --tolerance).")
     p.add_argument("--model", default="priorpose",
                    help="estimator preset or config whose backend has a network (priorpose, "
-                        "default, ...), or a checkpoint file/folder (default: priorpose)")
+                        "default, ...), a model name (priorpose.cpu-small-v4; `priorpose "
+                        "models`), or a checkpoint file/folder (default: priorpose)")
     p.add_argument("--format", dest="fmt", choices=("onnx", "torchscript"), required=True)
     p.add_argument("--out", default=None,
                    help="output file (default outputs/export/MODEL[-bN].onnx or MODEL.pt)")
@@ -44,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError(f"--check-frames must be >= 1, got {args.check_frames}")
     out = args.out
     if out is None:
-        stem = Path(args.model).stem if Path(args.model).suffix else Path(args.model).name
+        p = Path(args.model)
+        stem = p.stem if p.suffix in (".safetensors", ".yaml", ".yml", ".toml") else p.name
         out = (f"outputs/export/{stem}-b{args.batch}.onnx" if args.fmt == "onnx"
                else f"outputs/export/{stem}.pt")
     frames = (dataset_frames(args.check_data, args.check_frames) if args.check_data

@@ -99,13 +99,16 @@ def _add_export(sub) -> None:
     p.add_argument("run", help="run folder, checkpoint folder or weights file")
     p.add_argument("out", help="output .safetensors file")
     p.add_argument("--fp16", action="store_true", help="store weights as float16")
+    p.add_argument("--name", default=None, metavar="FAMILY.TAG",
+                   help="model name written into the header, e.g. priorpose.cpu-small-v5 "
+                        "(default: the run's, e.g. priorpose.cpu-small)")
     p.set_defaults(func=_run_export)
 
 
 def _run_export(args: argparse.Namespace) -> int:
     from priorpose.train.checkpoint import export_inference
 
-    path = export_inference(args.run, args.out, fp16=args.fp16)
+    path = export_inference(args.run, args.out, fp16=args.fp16, name=args.name)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.2f} MiB)")
     return 0
 

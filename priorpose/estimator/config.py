@@ -1,9 +1,11 @@
 """The estimator configuration: which backend, priors, checkpoint and stages to use.
 
 A configuration is a YAML/TOML file, a dict, or a preset name (``priorpose/configs/presets``).
-Component entries take a name alone or a mapping with the name and the component's own
-parameters::
+A named model (``model: priorpose.cpu-small-v4``, :mod:`priorpose.models.registry`) gives the
+backend, its weights and its observation. Component entries take a name alone or a mapping with
+the name and the component's own parameters::
 
+    model: priorpose.cpu-small-v4
     backend: {name: geometric, icp_iterations: 30}
     segmenter: tabletop
     refine: {method: icp, with_scale: true}
@@ -22,6 +24,7 @@ import yaml
 
 from priorpose.checks import check_known_keys
 from priorpose.errors import ConfigError, UnknownNameError
+from priorpose.observation import ObservationSpec
 
 __all__ = ["ComponentConfig", "EstimatorConfig", "PRESET_DIR", "available_presets", "load_config"]
 
@@ -62,9 +65,12 @@ class EstimatorConfig:
     """Everything :class:`~priorpose.estimator.PoseEstimator` needs.
 
     Attributes:
+        model: a named model (``priorpose models`` lists them): its family is the backend
+            (``backend`` may then be omitted, or give that backend's parameters) and its
+            released weights the checkpoint (unless ``checkpoint`` is given).
         backend: the pose backend and its parameters.
         checkpoint: weights file for learned backends (relative paths resolve against the
-            config file's folder); None uses the backend's default.
+            config file's folder); None uses the model's weights.
         device: torch device for learned components.
         priors: ``"default"`` (the shipped priors), a folder of ``.npz`` priors, one ``.npz``,
             or an SPD-style ``(6, N, 3)`` ``.npy``.
@@ -72,18 +78,21 @@ class EstimatorConfig:
         segmenter: proposes masks when ``predict`` gets no detections (None: masks required).
         classifier: labels class-agnostic detections (None: categories required).
         refine: optional refinement stage, e.g. ``{method: icp}``.
-        n_points: observed points per object (a learned backend may impose its own).
-        crop_size: side of the image crop (a learned backend may impose its own).
+        n_points: observed points per object for a backend without an ``observation_spec``
+            (a learned backend is fed what its network was trained on).
+        crop_size: side of the image crop, likewise.
         min_points: objects with fewer valid depth pixels get status ``too_few_points``.
         outlier_factor: drop mask pixels whose point lies farther than this x the median
             distance from the points' median (masks that bleed onto the background; see
-            :func:`~priorpose.observation.extract_observation`). None keeps every pixel.
+            :func:`~priorpose.observation.extract_observation`). None keeps every pixel, or
+            applies the backend's ``observation_spec.outlier_factor`` when it has one.
         seed: seed of the point sampling (predictions are deterministic for a seed).
         size_ranges: per category, ``[lo, hi]`` plausible ``||s||`` (m) replacing the prior's
             ``size_range_m``, or null to switch the check off for that category; poses
             outside the range get status ``implausible_size`` (a wrong depth unit or scale).
     """
 
+    model: str | None = None
     backend: ComponentConfig = field(default_factory=lambda: ComponentConfig("geometric"))
     checkpoint: str | None = None
     device: str = "cpu"
@@ -92,10 +101,10 @@ class EstimatorConfig:
     segmenter: ComponentConfig | None = field(default_factory=lambda: ComponentConfig("tabletop"))
     classifier: ComponentConfig | None = None
     refine: ComponentConfig | None = None
-    n_points: int = 1024
-    crop_size: int = 224
+    n_points: int = ObservationSpec.n_points
+    crop_size: int = ObservationSpec.crop_size
     min_points: int = 32
-    outlier_factor: float | None = None
+    outlier_factor: float | None = ObservationSpec.outlier_factor
     seed: int = 0
     size_ranges: dict[str, tuple[float, float] | None] | None = None
     source: str = ""  # where the config came from (not a user key)
@@ -112,9 +121,21 @@ class EstimatorConfig:
             raise ConfigError(f"a config must be a mapping, got {type(d).__name__}")
         check_known_keys(d, cls.keys(), where=source or "config")
         kw: dict[str, Any] = dict(d)
-        backend = ComponentConfig.parse(kw.get("backend", "geometric"), "backend")
+        family = None
+        if kw.get("model") is not None:
+            from priorpose.models.registry import get_model
+
+            if not isinstance(kw["model"], str):
+                raise ConfigError(f"model must be a name like 'priorpose.cpu-small-v4', got "
+                                  f"{kw['model']!r}")
+            family = get_model(kw["model"]).family
+        backend = ComponentConfig.parse(kw.get("backend", family or "geometric"), "backend")
         if backend is None:
             raise ConfigError("backend is required")
+        if family is not None and backend.name != family:
+            raise ConfigError(f"model {kw['model']!r} runs on backend {family!r}, not "
+                              f"{backend.name!r}: omit `backend`, or give {family!r} with its "
+                              "parameters")
         kw["backend"] = backend
         for key in ("segmenter", "classifier"):
             if key in kw:
@@ -161,6 +182,11 @@ class EstimatorConfig:
             raise ConfigError(f"device must be a string like 'cpu' or 'cuda', got {kw['device']!r}")
         return cls(**kw, source=source)
 
+    @property
+    def observation(self) -> ObservationSpec:
+        """The observation for a backend without an ``observation_spec`` of its own."""
+        return ObservationSpec(self.n_points, self.crop_size, self.outlier_factor)
+
     def to_dict(self) -> dict[str, Any]:
         """The config as plain data (for saving or logging)."""
         out: dict[str, Any] = {}
@@ -181,6 +207,15 @@ def available_presets() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
 
 
+def _is_model_name(name: str) -> bool:
+    """``name`` is a registered model (``priorpose.cpu-small-v4``) and not a file."""
+    if Path(name).suffix in (".yaml", ".yml", ".toml") or Path(name).expanduser().is_file():
+        return False
+    from priorpose.models.registry import list_models
+
+    return name in list_models()
+
+
 def _read_file(path: Path) -> Any:
     try:
         text = path.read_text()
@@ -196,7 +231,8 @@ def _read_file(path: Path) -> Any:
 
 def load_config(cfg: str | Path | Mapping[str, Any] | EstimatorConfig | None = None,
                 **overrides: Any) -> EstimatorConfig:
-    """Resolve ``cfg`` (None = the ``default`` preset) and apply top-level ``overrides``.
+    """Resolve ``cfg`` (None = the ``default`` preset; a model name such as
+    ``priorpose.cpu-small-v4`` = ``{"model": name}``) and apply top-level ``overrides``.
 
     Overrides whose value is None are ignored, so ``checkpoint=args.checkpoint`` keeps the
     config's checkpoint when the option was not given.
@@ -209,6 +245,8 @@ def load_config(cfg: str | Path | Mapping[str, Any] | EstimatorConfig | None = N
         if not path.is_file():
             raise UnknownNameError("preset", name, available_presets())
         data, source, base = _read_file(path), f"preset {name!r}", PRESET_DIR
+    elif isinstance(cfg, str) and "/" not in cfg and _is_model_name(cfg):
+        data, source, base = {"model": cfg}, f"model {cfg!r}", None
     elif isinstance(cfg, (str, Path)):
         path = Path(cfg).expanduser()
         if not path.is_file():

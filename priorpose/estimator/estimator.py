@@ -18,7 +18,7 @@ from priorpose.core.pose import ObjectPose, PoseStatus
 from priorpose.core.prior import CategoryPrior, load_default_priors
 from priorpose.errors import ConfigError, InvalidInputError, UnknownCategoryError
 from priorpose.estimator.config import EstimatorConfig, load_config
-from priorpose.observation import ObjectObservation, extract_observation
+from priorpose.observation import ObjectObservation, ObservationSpec, extract_observation
 from priorpose.plugin.manager import Components, get_components
 from priorpose.plugin.registry import BuildContext
 
@@ -58,9 +58,17 @@ class PoseEstimator:
         self.segmenter = segmenter
         self.classifier = classifier
         self.refiner = refiner
-        # A learned backend imposes its own input sizes.
-        self.n_points = int(getattr(backend, "n_points", None) or config.n_points)
-        self.crop_size = int(getattr(backend, "crop_size", None) or config.crop_size)
+        self.observation = _observation(backend, config)
+
+    @property
+    def n_points(self) -> int:
+        """``observation.n_points``."""
+        return self.observation.n_points
+
+    @property
+    def crop_size(self) -> int:
+        """``observation.crop_size``."""
+        return self.observation.crop_size
 
     @classmethod
     def from_config(
@@ -83,6 +91,13 @@ class PoseEstimator:
             UnknownBackendError: the backend/segmenter/classifier/refiner is not registered.
         """
         config = load_config(cfg, **overrides)
+        if config.model is not None and config.checkpoint is None:
+            from priorpose.models.registry import get_model
+
+            record = get_model(config.model)
+            if record.weights is not None:  # else the backend says it needs weights
+                weights = record.weights.verified_path(record.name)
+                config = dataclasses.replace(config, checkpoint=str(weights))
         comps = components or get_components()
         priors = _load_priors(config.priors, config.categories)
         for cat, rng in (config.size_ranges or {}).items():
@@ -94,12 +109,12 @@ class PoseEstimator:
             checkpoint=Path(config.checkpoint) if config.checkpoint else None,
             device=config.device,
             seed=config.seed,
-            n_points=config.n_points,
-            crop_size=config.crop_size,
+            observation=config.observation,
+            model=config.model,
         )
         backend = comps.backends.build(config.backend.name, config.backend.params, ctx)
         stage_ctx = BuildContext(priors=priors, device=config.device, seed=config.seed,
-                                 n_points=config.n_points, crop_size=config.crop_size)
+                                 observation=_observation(backend, config), model=config.model)
 
         def build(reg, comp):
             return None if comp is None else reg.build(comp.name, comp.params, stage_ctx)
@@ -123,10 +138,12 @@ class PoseEstimator:
 
         Returns:
             ``{"priorpose_version", "model", "backend", "refine", "segmenter", "classifier",
-            "config"}``: ``model`` is the checkpoint's ``name``, ``sha256`` (its version) and
-            training ``step`` (:func:`~priorpose.train.checkpoint.checkpoint_info`), or just
-            the backend's name for a backend without weights; ``config`` where the config came
-            from (a preset, a file).
+            "config"}``: ``model`` is the checkpoint's ``name``, ``sha256`` (its version),
+            training ``step`` and ``model`` (the registry name from its header, or the
+            configured ``model`` whose released weights it is;
+            :func:`~priorpose.train.checkpoint.checkpoint_info`), or just the backend's name
+            for a backend without weights; ``config`` where the config came from (a preset, a
+            file).
         """
         from priorpose import __version__
 
@@ -136,6 +153,12 @@ class PoseEstimator:
             from priorpose.train.checkpoint import checkpoint_info
 
             model = checkpoint_info(cfg.checkpoint)
+            if model.get("model") is None and cfg.model is not None:
+                from priorpose.models.registry import get_model
+
+                weights = get_model(cfg.model).weights
+                if weights is not None and weights.sha256 == model["sha256"]:
+                    model["model"] = cfg.model
         return {
             "priorpose_version": __version__,
             "model": model,
@@ -153,10 +176,11 @@ class PoseEstimator:
         # its pose) do not change when other detections are added, removed or reordered
         key = zlib.crc32(np.packbits(np.asarray(det.mask, dtype=bool)).tobytes())
         rng = np.random.default_rng([self.config.seed, key])
+        spec = self.observation
         return extract_observation(frame.color, frame.depth, frame.intrinsics, det.mask,
-                                   n_points=self.n_points, crop_size=self.crop_size, rng=rng,
+                                   n_points=spec.n_points, crop_size=spec.crop_size, rng=rng,
                                    min_points=self.config.min_points,
-                                   outlier_factor=self.config.outlier_factor)
+                                   outlier_factor=spec.outlier_factor)
 
     def predict(self, frame: RGBDFrame, detections: Sequence[Detection] | None = None
                 ) -> list[ObjectPose]:
@@ -331,6 +355,21 @@ class PoseEstimator:
                 poses[j] = p
             else:
                 keep(j, f"refiner {name} returned a pose that {why}")
+
+
+def _observation(backend: Backend, config: EstimatorConfig) -> ObservationSpec:
+    """What the estimator feeds ``backend``: its ``observation_spec`` (a learned backend's
+    network fixes it), the config's ``outlier_factor`` replacing the spec's when set; the
+    config's ``n_points``/``crop_size``/``outlier_factor`` for a backend without a spec."""
+    spec = getattr(backend, "observation_spec", None)
+    if spec is None:
+        return config.observation
+    if not isinstance(spec, ObservationSpec):
+        raise ConfigError(f"backend {getattr(backend, 'name', backend)!r} has an "
+                          f"observation_spec of type {type(spec).__name__}, not ObservationSpec")
+    if config.outlier_factor is not None:
+        spec = dataclasses.replace(spec, outlier_factor=config.outlier_factor)
+    return spec
 
 
 def _pose_problem(pose: ObjectPose) -> str | None:

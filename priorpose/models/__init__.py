@@ -1,13 +1,13 @@
 """The PriorPose network and its parts (pure torch, CPU-friendly).
 
-``PriorPoseNet(ModelConfig)`` with presets in ``PRESETS``; fusion in
+``PriorPoseNet(ModelConfig)``; named models (``priorpose.cpu-small-v4``) and architectures in
+:mod:`~priorpose.models.registry`; fusion in
 :mod:`~priorpose.models.transformer`, point ops in :mod:`~priorpose.models.ops`; ONNX and
 TorchScript export in :mod:`~priorpose.models.export`.
 """
 
 from priorpose.models.heads import rotation_6d_to_matrix
 from priorpose.models.image_encoders import (
-    IMAGE_ENCODERS,
     CompactCNN,
     Dinov2Encoder,
     ImageEncoder,
@@ -24,11 +24,26 @@ from priorpose.models.priorpose_net import (
     get_preset,
     network_routing,
 )
+from priorpose.models.registry import (
+    DEFAULT_MODEL,
+    PretrainedModel,
+    WeightsFile,
+    create_network,
+    get_model,
+    list_models,
+    resolve_network_config,
+)
 from priorpose.models.transformer import DenseTransformer, SeededTransformer
 from priorpose.models.umeyama import BatchedSimilarity, umeyama_batched
 
 __all__ = [
-    "IMAGE_ENCODERS",
+    "DEFAULT_MODEL",
+    "PretrainedModel",
+    "WeightsFile",
+    "create_network",
+    "get_model",
+    "list_models",
+    "resolve_network_config",
     "PRESETS",
     "BatchedSimilarity",
     "CompactCNN",

@@ -1,7 +1,10 @@
 """Image encoders: a ``(B, 3, S, S)`` crop in [0, 1] to a feature map ``(B, C, h, w)``.
 
-Two built-ins, registered by name in :data:`IMAGE_ENCODERS` and, through the plugin hook
-``priorpose_register_image_encoders``, in the plugin registry:
+One registry: the plugin registry's ``image_encoders``
+(:attr:`~priorpose.plugin.Components.image_encoders`), filled through the hook
+``priorpose_register_image_encoders``. The network, training and the backends all build an
+encoder with :func:`build_image_encoder`, so an encoder a plugin registers both trains and runs.
+Two built-ins register through the very same hook:
 
 * ``cnn`` (default): a compact strided CNN trained from scratch; CPU-friendly.
 * ``dinov2``: ``transformers.Dinov2Model`` loaded from a local folder (``weights=PATH``), frozen
@@ -21,13 +24,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from priorpose.errors import ConfigError, ShapeError
+from priorpose.errors import ConfigError, PluginError, ShapeError
 
 __all__ = [
     "ImageEncoder",
     "CompactCNN",
     "Dinov2Encoder",
-    "IMAGE_ENCODERS",
     "build_image_encoder",
     "sample_point_features",
     "register_builtin_image_encoders",
@@ -139,30 +141,36 @@ class Dinov2Encoder(ImageEncoder):
         return tokens.transpose(1, 2).reshape(x.shape[0], -1, h, h)
 
 
-#: name -> builder(**params) -> ImageEncoder
-IMAGE_ENCODERS: dict[str, Callable[..., ImageEncoder]] = {"cnn": CompactCNN, "dinov2": Dinov2Encoder}
-
-_DESCRIPTIONS = {
-    "cnn": "compact strided CNN trained from scratch (CPU-friendly, default)",
-    "dinov2": "DINOv2 patch features via transformers, from a local folder (weights=PATH)",
+#: the built-ins: name -> (class, description)
+_BUILTINS: dict[str, tuple[type[ImageEncoder], str]] = {
+    "cnn": (CompactCNN, "compact strided CNN trained from scratch (CPU-friendly, default)"),
+    "dinov2": (Dinov2Encoder,
+               "DINOv2 patch features via transformers, from a local folder (weights=PATH)"),
 }
 
 
-def build_image_encoder(name: str, params: dict[str, Any] | None = None) -> ImageEncoder:
-    """Build a built-in encoder by name.
+def build_image_encoder(name: str, params: dict[str, Any] | None = None,
+                        context: Any = None) -> ImageEncoder:
+    """Build a registered image encoder (a built-in or a plugin's) by name.
+
+    Args:
+        name: a name in the plugin registry's ``image_encoders`` (``priorpose backends``).
+        params: its keyword parameters.
+        context: the :class:`~priorpose.plugin.BuildContext` given to its factory (an empty
+            one when None: training has no estimator context).
 
     Raises:
-        ConfigError: unknown name or parameter (the message lists the valid ones).
+        UnknownNameError: no such encoder (the message lists the registered ones).
+        ConfigError: an unknown parameter (the message lists the valid ones).
+        PluginError: the plugin's factory failed.
     """
-    if name not in IMAGE_ENCODERS:
-        raise ConfigError(f"image encoder {name!r} does not exist. Available: {sorted(IMAGE_ENCODERS)}")
-    builder = IMAGE_ENCODERS[name]
-    params = dict(params or {})
-    valid = [p for p in inspect.signature(builder).parameters if p != "self"]
-    unknown = sorted(set(params) - set(valid))
-    if unknown:
-        raise ConfigError(f"unknown parameter(s) {unknown} for image encoder {name!r}. Valid: {valid}")
-    return builder(**params)
+    from priorpose.plugin import BuildContext, get_components
+
+    encoder = get_components().image_encoders.build(name, params, context or BuildContext())
+    if not isinstance(encoder, nn.Module):
+        raise PluginError(f"image encoder {name!r} built a {type(encoder).__name__}, not a "
+                          "torch.nn.Module")
+    return encoder
 
 
 def sample_point_features(feature_map: torch.Tensor, crop_index: torch.Tensor,
@@ -191,10 +199,10 @@ def sample_point_features(feature_map: torch.Tensor, crop_index: torch.Tensor,
 
 
 def _factory_for(name: str) -> Callable[..., ImageEncoder]:
-    builder = IMAGE_ENCODERS[name]
+    builder = _BUILTINS[name][0]
 
     def factory(context: Any, **params: Any) -> ImageEncoder:
-        return build_image_encoder(name, params)
+        return builder(**params)
 
     sig = inspect.signature(builder)
     ctx = inspect.Parameter("context", inspect.Parameter.POSITIONAL_OR_KEYWORD)
@@ -211,5 +219,5 @@ def register_builtin_image_encoders(registry: Any) -> None:
     Each ``factory(context, **params)`` ignores the context and exposes the encoder's keyword
     arguments in its signature, so the registry can name them in errors.
     """
-    for name in IMAGE_ENCODERS:
-        registry.register(name, _factory_for(name), description=_DESCRIPTIONS[name])
+    for name, (_, description) in _BUILTINS.items():
+        registry.register(name, _factory_for(name), description=description)

@@ -29,8 +29,9 @@ from priorpose.models.transformer import (
     build_routing,
 )
 
-__all__ = ["ModelConfig", "PRESETS", "get_preset", "PriorPoseNet", "NetRouting", "network_routing",
-           "normalize_points"]
+# PRESETS comes from the module __getattr__ (the registry owns the architectures)
+__all__ = ["ModelConfig", "PRESETS", "get_preset", "PriorPoseNet",  # noqa: F822
+           "NetRouting", "network_routing", "normalize_points"]
 
 _FUSIONS = ("seeded", "dense")
 _VARIANTS = ("joint", "serial", "noprior")
@@ -58,7 +59,8 @@ class ModelConfig:
         crop_size: side ``S`` of the square crop (pixels).
         n_categories: embedding tables of the prior tokens (1 to share them).
         categories: category names in class-id order (``category_id`` indexes this).
-        image_encoder: name in :data:`~priorpose.models.image_encoders.IMAGE_ENCODERS`.
+        image_encoder: a registered image encoder (``priorpose backends`` lists them;
+            plugins add more through ``priorpose_register_image_encoders``).
         image_encoder_params: its keyword parameters.
         d_geo: ``D_g`` PointNet++ feature width.
         d_pos: ``D_p`` coordinate-MLP width.
@@ -147,24 +149,23 @@ class ModelConfig:
         return dataclasses.replace(self, **changes)
 
 
-#: Named configurations. ``paper``: Sec. 4 of the paper. ``cpu-small``: trains at 10+
-#: samples/s on 2 CPU threads (see docs/method.md for the measurement).
-PRESETS: dict[str, ModelConfig] = {
-    "paper": ModelConfig(),
-    "cpu-small": ModelConfig(
-        d_model=96, n_blocks=3, n_heads=4, n_obs_seeds=48, n_prior_seeds=32, knn_k=16,
-        n_obs=512, n_prior=256, crop_size=96, d_geo=64, d_pos=32, pn2_width=16,
-        pn2_npoints=(128, 32), pn2_nsamples=((8, 16), (8, 16)), pose_hidden=128,
-        image_encoder_params={"out_channels": 32, "width": 16},
-    ),
-}
-
-
 def get_preset(name: str) -> ModelConfig:
-    """A preset by name (raises :class:`UnknownNameError` listing the presets)."""
-    if name not in PRESETS:
-        raise UnknownNameError("model preset", name, PRESETS)
-    return PRESETS[name]
+    """A named architecture (``paper``, ``cpu-small``) of
+    :data:`~priorpose.models.registry.ARCHITECTURES` (raises :class:`UnknownNameError` listing
+    them)."""
+    from priorpose.models.registry import ARCHITECTURES
+
+    if name not in ARCHITECTURES:
+        raise UnknownNameError("model preset", name, ARCHITECTURES)
+    return ARCHITECTURES[name]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "PRESETS":  # the named architectures; owned by the model registry
+        from priorpose.models.registry import ARCHITECTURES
+
+        return ARCHITECTURES
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def normalize_points(points: torch.Tensor, quantile: float = 0.9, min_radius: float = 1e-3
@@ -240,8 +241,8 @@ class PriorPoseNet(nn.Module):
 
     Args:
         cfg: the architecture.
-        image_encoder: an already built encoder (e.g. from the plugin registry); None builds
-            ``cfg.image_encoder`` from the built-ins.
+        image_encoder: an already built encoder; None builds ``cfg.image_encoder`` from the
+            plugin registry (:func:`~priorpose.models.image_encoders.build_image_encoder`).
     """
 
     def __init__(self, cfg: ModelConfig, image_encoder: ImageEncoder | None = None):

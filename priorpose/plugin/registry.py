@@ -11,6 +11,7 @@ from typing import Any
 
 from priorpose.core.prior import CategoryPrior
 from priorpose.errors import ConfigError, PluginError, PriorPoseError, UnknownBackendError
+from priorpose.observation import ObservationSpec
 
 __all__ = ["BuildContext", "ComponentEntry", "Registry", "config_factory"]
 
@@ -24,16 +25,27 @@ class BuildContext:
         checkpoint: a weights file for learned components, or None.
         device: torch device string (``"cpu"``, ``"cuda"``, ``"cuda:1"``).
         seed: seed for any sampling a component does.
-        n_points: observed points per object given to backends.
-        crop_size: side of the square image crop given to backends (pixels).
+        observation: the estimator config's observation (a backend with an
+            ``observation_spec`` of its own is fed that instead).
+        model: the name of the configured model (:mod:`priorpose.models.registry`), or None.
     """
 
     priors: Mapping[str, CategoryPrior] = field(default_factory=dict)
     checkpoint: Path | None = None
     device: str = "cpu"
     seed: int = 0
-    n_points: int = 1024
-    crop_size: int = 224
+    observation: ObservationSpec = field(default_factory=ObservationSpec)
+    model: str | None = None
+
+    @property
+    def n_points(self) -> int:
+        """``observation.n_points``."""
+        return self.observation.n_points
+
+    @property
+    def crop_size(self) -> int:
+        """``observation.crop_size``."""
+        return self.observation.crop_size
 
 
 @dataclass(frozen=True)

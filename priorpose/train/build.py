@@ -21,25 +21,25 @@ __all__ = ["resolve_model_config", "build_model", "build_loss", "build_datasets"
 
 
 def resolve_model_config(section: dict[str, Any]) -> Any:
-    """``{"preset": name, **overrides}`` -> a ``ModelConfig`` (ConfigError on unknown keys)."""
-    from priorpose.models.priorpose_net import ModelConfig, get_preset
+    """A model section (``{"name": "priorpose.cpu-small", ...}`` or ``{"preset": name, ...}``
+    plus overrides) -> a ``ModelConfig``
+    (:func:`~priorpose.models.registry.resolve_network_config`)."""
+    from priorpose.models.registry import resolve_network_config
 
-    section = dict(section)
-    preset = section.pop("preset", None)
-    base = get_preset(preset).to_dict() if preset is not None else {}
-    return ModelConfig.from_dict({**base, **section})
+    return resolve_network_config(section)[0]
 
 
 def build_model(section: dict[str, Any]) -> tuple[nn.Module, dict[str, Any]]:
     """The network of a config's ``model`` section and its resolved config dict.
 
     The resolved dict (every ``ModelConfig`` field, no preset name) is what checkpoints store,
-    so ``PriorPoseNet(ModelConfig.from_dict(config["model"]))`` rebuilds the network.
+    so ``create_network(config["model"])`` rebuilds the network. The image encoder comes from
+    the plugin registry, so a plugin's encoder trains.
     """
-    from priorpose.models.priorpose_net import PriorPoseNet
+    from priorpose.models.registry import create_network
 
     cfg = resolve_model_config(section)
-    return PriorPoseNet(cfg), cfg.to_dict()
+    return create_network(cfg), cfg.to_dict()
 
 
 def build_loss(section: dict[str, Any]) -> nn.Module:
@@ -125,8 +125,9 @@ def _use_sample_cache(train: ObjectSampleDataset, data: DataConfig) -> None:
 
 
 def describe(config: RunConfig) -> str:
-    """One line naming the config, preset, variant and fusion (for logs)."""
-    m = config.model
-    return (f"{config.name}: preset={m.get('preset')} variant={m.get('variant', 'joint')} "
-            f"fusion={m.get('fusion', 'seeded')} steps={config.train.steps} "
-            f"batch={config.train.batch_size}")
+    """One line naming the config, model, variant and fusion (for logs)."""
+    from priorpose.models.registry import resolve_network_config
+
+    cfg, name = resolve_network_config(config.model)
+    return (f"{config.name}: model={name} variant={cfg.variant} fusion={cfg.fusion} "
+            f"steps={config.train.steps} batch={config.train.batch_size}")

@@ -5,7 +5,8 @@ Layout of a run folder::
     RUN/config.json                    the resolved run config (also inside every checkpoint)
     RUN/log.csv, RUN/val.csv           training and validation logs
     RUN/checkpoints/step_000300/       one checkpoint, written as a temporary folder + rename
-        model.safetensors              weights; header metadata holds the config JSON and step
+        model.safetensors              weights; header metadata holds the config JSON, step and
+                                       model name (``priorpose.cpu-small``, the registry's)
         model.safetensors.sha256       ``sha256sum`` format: ``<hex>  model.safetensors``
         state.pt                       optimizer, scheduler, grad scaler, step, RNG states
         state.pt.sha256
@@ -125,6 +126,7 @@ def save_weights(
     *,
     step: int = 0,
     dtype: torch.dtype | None = None,
+    model_name: str | None = None,
 ) -> Path:
     """Write weights + config atomically to a ``.safetensors`` file and its ``.sha256``.
 
@@ -134,6 +136,8 @@ def save_weights(
         config: a JSON-able dict stored in the file's header under ``"config"``.
         step: the training step, stored in the header.
         dtype: cast floating-point tensors to this dtype (``torch.float16`` for shipping).
+        model_name: the ``family.tag`` name stored in the header under ``"model"``
+            (:mod:`priorpose.models.registry`); None leaves it out.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -144,6 +148,8 @@ def save_weights(
             t = t.to(dtype)
         tensors[k] = t.contiguous().clone()
     meta = {"format": FORMAT, "config": json.dumps(config, sort_keys=True), "step": str(step)}
+    if model_name is not None:
+        meta["model"] = str(model_name)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
@@ -174,7 +180,8 @@ def _resolve_weights(path: Path) -> Path:
 def load_checkpoint(
     path: str | Path, *, verify: bool = True, device: str = "cpu"
 ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """``(state_dict, config_dict)`` of a checkpoint.
+    """``(state_dict, config_dict)`` of a checkpoint; the config's ``_step`` is the header's
+    step and ``_model`` its model name (absent in files written before names were recorded).
 
     Args:
         path: a ``.safetensors`` file (inference export or a checkpoint's weights), a checkpoint
@@ -208,6 +215,8 @@ def load_checkpoint(
         )
     config = json.loads(meta.get("config", "{}"))
     config.setdefault("_step", int(meta.get("step", 0)))
+    if meta.get("model"):
+        config["_model"] = meta["model"]
     return state, config
 
 
@@ -215,10 +224,11 @@ def checkpoint_info(path: str | Path) -> dict[str, Any]:
     """Which weights a checkpoint holds, for records of results (e.g. ``poses.json``).
 
     Returns:
-        ``{"name", "file", "sha256", "step"}``: ``name`` is the file's stem
+        ``{"name", "file", "sha256", "step", "model"}``: ``name`` is the file's stem
         (``priorpose-cpu-small``), or ``<run folder>/<step folder>`` for a training run's
         weights; ``sha256`` the weights' digest (the version: it changes with every release of
-        a shipped model); ``step`` the training step recorded in the header (0 if none).
+        a shipped model); ``step`` the training step recorded in the header (0 if none);
+        ``model`` the registry name recorded in the header (None if none).
 
     Raises:
         CheckpointError: the file does not exist or is not a safetensors file.
@@ -238,7 +248,7 @@ def checkpoint_info(path: str | Path) -> dict[str, Any]:
     if weights.name == WEIGHTS and weights.parent.parent.name == "checkpoints":
         name = f"{weights.parent.parent.parent.name}/{weights.parent.name}"
     return {"name": name, "file": str(weights.resolve()), "sha256": sha256_file(weights),
-            "step": int(meta.get("step", 0))}
+            "step": int(meta.get("step", 0)), "model": meta.get("model") or None}
 
 
 def load_state_dict_into(
@@ -291,6 +301,7 @@ def save_training_checkpoint(
     *,
     keep_last: int = 2,
     keep_every: int = 0,
+    model_name: str | None = None,
 ) -> Path:
     """Write ``RUN/checkpoints/step_NNNNNN/`` atomically, point ``last.json`` at it, prune.
 
@@ -304,6 +315,7 @@ def save_training_checkpoint(
             ``weights_only=True``).
         keep_last: recent checkpoints kept (older ones are deleted), at least 1.
         keep_every: checkpoints whose step is a multiple of this are never deleted (0: none).
+        model_name: the model's registry name, written into the weights' header.
 
     Returns:
         The checkpoint folder.
@@ -313,7 +325,7 @@ def save_training_checkpoint(
     final = ckpt_root / _step_dir_name(step)
     tmp = Path(tempfile.mkdtemp(dir=ckpt_root, prefix=f".{final.name}."))
     try:
-        save_weights(tmp / WEIGHTS, model_state, config, step=step)
+        save_weights(tmp / WEIGHTS, model_state, config, step=step, model_name=model_name)
         state_path = tmp / STATE
         torch.save({"step": step, **train_state}, state_path)
         write_sha256(state_path)
@@ -409,6 +421,7 @@ def export_inference(
     *,
     fp16: bool = False,
     max_mib: float | None = 20.0,
+    name: str | None = None,
 ) -> Path:
     """Write an inference checkpoint: weights + config only (no optimizer state).
 
@@ -418,11 +431,20 @@ def export_inference(
         fp16: store floating-point weights as float16 (half the size; loading casts back).
         max_mib: refuse to write a file larger than this (the package ships <= 20 MiB);
             None disables the check.
+        name: the ``family.tag`` name written into the header (a release:
+            ``priorpose.cpu-small-v5``; the family must run the network's variant); None keeps
+            the run's header name (``priorpose.cpu-small``), if it has one.
 
     Raises:
         CheckpointError: no checkpoint, or the export is larger than ``max_mib``.
+        ConfigError: ``name`` is not ``FAMILY.TAG`` of the network's family.
     """
     state, config = load_checkpoint(run_dir)
+    model_name = config.pop("_model", None)
+    if name is not None:
+        from priorpose.models.registry import check_model_name
+
+        model_name = check_model_name(name, config)
     step = int(config.pop("_step", 0))
     config = {k: v for k, v in config.items() if k != "train"} | {"trained_steps": step}
     out = Path(out_path)
@@ -435,4 +457,4 @@ def export_inference(
             f"limit.{hint}"
         )
     return save_weights(out, state, config, step=step,
-                        dtype=torch.float16 if fp16 else None)
+                        dtype=torch.float16 if fp16 else None, model_name=model_name)

@@ -3,7 +3,8 @@
 A config file looks like ``priorpose/configs/train/cpu-small.yaml``::
 
     data:  {train_roots: [data/synthnocs/train], val_roots: [data/synthnocs/val]}
-    model: {preset: cpu-small, variant: joint}   # preset name plus ModelConfig overrides
+    model: {name: priorpose.cpu-small}           # a model name (or preset: cpu-small) plus
+                                                 # ModelConfig overrides
     loss:  {}                                    # LossConfig fields
     train: {steps: 2000, batch_size: 16, lr: 1.0e-3, checkpoint_every: 200, seed: 0}
 
@@ -193,14 +194,15 @@ class RunConfig:
 
     Attributes:
         data: the data section.
-        model: ``{"preset": name, **ModelConfig overrides}``.
+        model: ``{"name": "priorpose.cpu-small", **ModelConfig overrides}`` (a registered
+            model, :mod:`priorpose.models.registry`), or ``{"preset": "cpu-small", ...}``.
         loss: LossConfig fields.
         train: the optimisation section.
         name: the config's name (file stem), for run folders and logs.
     """
 
     data: DataConfig = field(default_factory=DataConfig)
-    model: dict[str, Any] = field(default_factory=lambda: {"preset": "cpu-small"})
+    model: dict[str, Any] = field(default_factory=lambda: {"name": "priorpose.cpu-small"})
     loss: dict[str, Any] = field(default_factory=dict)
     train: TrainConfig = field(default_factory=TrainConfig)
     name: str = "custom"
@@ -213,10 +215,12 @@ class RunConfig:
         unknown = sorted(set(d) - set(SECTIONS) - {"name"})
         if unknown:
             raise ConfigError(f"unknown config section(s) {unknown}. Valid: {list(SECTIONS)}")
+        if isinstance(d.get("model"), str):  # `model: priorpose.cpu-small` names a model
+            d = {**d, "model": {"name": d["model"]}}
         for key in ("model", "loss"):
             if not isinstance(d.get(key, {}), dict):
                 raise ConfigError(f"config section {key!r} must be a mapping")
-        model = copy.deepcopy(d.get("model") or {"preset": "cpu-small"})
+        model = copy.deepcopy(d.get("model") or {"name": "priorpose.cpu-small"})
         return cls(
             data=dataclass_from_dict(DataConfig, d.get("data") or {}, prefix="data"),
             model=model,

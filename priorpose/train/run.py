@@ -41,6 +41,9 @@ def run_training(
         np.random.seed(seed % 2**32)  # noqa: NPY002 - seeds third-party global draws
         torch.manual_seed(mix_seed(seed, 0xC0FFEE))  # same initial weights on every rank
         model, model_dict = build_model(config.model)
+        from priorpose.models.registry import resolve_network_config
+
+        model_name = resolve_network_config(config.model)[1]
         if config.train.init_from:
             from priorpose.train.checkpoint import load_checkpoint, load_state_dict_into
 
@@ -50,7 +53,8 @@ def run_training(
         train_set, val_set = build_datasets(config.data, resolve_model_config(config.model),
                                             seed)
         trainer = Trainer(model, loss, train_set, config, run_dir, val_set=val_set,
-                          device=device, dist_info=info, model_config=model_dict)
+                          device=device, dist_info=info, model_config=model_dict,
+                          model_name=model_name)
         return trainer.fit(resume=resume, max_steps=max_steps)
     finally:
         if owns_group and info.initialized and torch.distributed.is_initialized():

@@ -161,6 +161,8 @@ class Trainer:
         model_config: the resolved model config stored in checkpoints (default
             ``config.model``), so :func:`~priorpose.train.checkpoint.load_checkpoint` returns
             what is needed to rebuild the network.
+        model_name: the model's registry name (``priorpose.cpu-small``), written into every
+            checkpoint's header (:func:`~priorpose.models.registry.resolve_network_config`).
     """
 
     def __init__(
@@ -175,8 +177,10 @@ class Trainer:
         device: str = "cpu",
         dist_info: DistInfo | None = None,
         model_config: dict[str, Any] | None = None,
+        model_name: str | None = None,
     ):
         self.cfg = config
+        self.model_name = model_name
         self.tc: TrainConfig = config.train
         self.dist = dist_info or DistInfo()
         if device.startswith("cuda") and self.dist.world_size > 1:
@@ -240,6 +244,7 @@ class Trainer:
         return save_training_checkpoint(
             self.run_dir, self.step, self.model.state_dict(), self.config_dict,
             self._train_state(), keep_last=self.tc.keep_last, keep_every=self.tc.keep_every,
+            model_name=self.model_name,
         )
 
     def _check_resumable(self, stored: dict[str, Any]) -> None:

@@ -3,12 +3,9 @@
 # the shipped category classifier, so that predict(frame) works with no masks or labels.
 # It is `priorpose-align` plus the segmenter and classifier; chosen over `geometric` (the
 # training-free alternative, see README) on the SynthNOCS val split.
-backend: priorpose
-checkpoint: ../../assets/models/priorpose-cpu-small.safetensors
+model: priorpose.cpu-small-v4   # backend priorpose, its weights and observation (priorpose models)
 priors: default
 segmenter: tabletop
 classifier: learned
 refine: {method: align}
-n_points: 1024
-crop_size: 224
 min_points: 32

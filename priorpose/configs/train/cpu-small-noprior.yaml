@@ -12,8 +12,7 @@ data:
   max_val_samples: 128
   group_by_frame: false # the sample cache makes grouping unnecessary (docs/training.md)
 model:
-  preset: cpu-small
-  variant: noprior
+  name: priorpose-noprior.cpu-small   # priorpose models; ModelConfig overrides below
   fusion: seeded
 loss: {}                # LossConfig defaults (priorpose.losses.LossConfig)
 train:

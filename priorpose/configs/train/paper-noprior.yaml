@@ -13,8 +13,7 @@ data:
   max_val_samples: 1024
   group_by_frame: false # the sample cache makes grouping unnecessary (docs/training.md)
 model:
-  preset: paper
-  variant: noprior
+  name: priorpose-noprior.paper   # priorpose models; ModelConfig overrides below
   fusion: seeded
 loss: {}
 train:
