@@ -3,6 +3,8 @@
 >>> import priorpose
 >>> est = priorpose.PoseEstimator.from_config()          # doctest: +SKIP
 >>> poses = est.predict(frame, detections)                # doctest: +SKIP
+>>> tracker = priorpose.PoseTracker(est)                  # doctest: +SKIP
+>>> objects = tracker.update(frame)                       # per frame of a sequence; doctest: +SKIP
 """
 
 from priorpose.core import (
@@ -23,10 +25,18 @@ from priorpose.errors import (
     PluginError,
     PriorPoseError,
     ShapeError,
+    TrackingError,
     UnknownBackendError,
     UnknownCategoryError,
 )
-from priorpose.estimator import EstimatorConfig, PoseEstimator, available_presets
+from priorpose.estimator import (
+    EstimatorConfig,
+    PoseEstimator,
+    PoseTracker,
+    TrackedObject,
+    TrackerConfig,
+    available_presets,
+)
 from priorpose.plugin import hookimpl
 
 __version__ = "0.1.0"
@@ -45,10 +55,14 @@ __all__ = [
     "PluginError",
     "PoseEstimator",
     "PoseStatus",
+    "PoseTracker",
     "PriorPoseError",
     "RGBDFrame",
     "ShapeError",
     "Symmetry",
+    "TrackedObject",
+    "TrackerConfig",
+    "TrackingError",
     "UnknownBackendError",
     "UnknownCategoryError",
     "available_backends",

@@ -21,6 +21,7 @@ __all__ = [
     "DatasetError",
     "UnsafePickleError",
     "FrameSourceError",
+    "TrackingError",
 ]
 
 
@@ -80,3 +81,8 @@ class UnsafePickleError(DatasetError):
 class FrameSourceError(InvalidInputError):
     """A frame source (a folder of colour/depth images, a sensor recording) is missing, empty,
     unpaired or unreadable."""
+
+
+class TrackingError(InvalidInputError):
+    """A frame that does not fit a :class:`~priorpose.estimator.PoseTracker`'s tracks (another
+    camera: call ``reset()`` first)."""

@@ -19,6 +19,15 @@ scaling, and the paper's ablation tables end to end.
   outside the training loop (imports, dataset index, cache build or opening, the final
   checkpoint) and, when a setting built its sample cache, the build time. Values with commas
   (lists) cannot be given in ``--setting``; use ``--set`` for those (applied to every setting).
+- ``tracking``: :class:`~priorpose.estimator.PoseTracker` against independent per-frame
+  predictions on rendered sequences (a camera circling a table, ``--sequences`` x
+  ``--frames``, SynthNOCS test split, scene seeds from ``--seed``), on the same frames,
+  interleaved: mean rotation and translation error, 5deg2cm / 10deg5cm, frame-to-frame jitter
+  and ms per frame, with ground-truth masks and/or the segmenter (``--masks gt,segmenter``)
+  (:mod:`priorpose.eval.tracking`)::
+
+      priorpose bench tracking --sequences 3 --frames 30 --masks gt,segmenter
+
 - ``ablation``: train every variant of the paper's Tables 6-8 on SynthNOCS with one budget,
   evaluate each on the test split and write ``RUNS/summary.json`` and ``RUNS/tables.md``
   (:mod:`priorpose.experiments.ablation`; resumable, finished variants are not rerun)::
@@ -274,11 +283,73 @@ def _run_ablation(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tracker_overrides(pairs: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` tracker settings, values read as YAML (``detect_every=3``)."""
+    import yaml
+
+    from priorpose.errors import ConfigError
+
+    out: dict[str, Any] = {}
+    for kv in pairs:
+        key, sep, value = kv.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--track-set takes KEY=VALUE, got {kv!r}")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def _run_tracking(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import torch
+
+    from priorpose.core.camera import CameraIntrinsics
+    from priorpose.errors import InvalidInputError
+    from priorpose.estimator import PoseEstimator, TrackerConfig
+    from priorpose.eval.tracking import MASK_SOURCES, compare_tracking, render_benchmark_sequences
+
+    torch.set_num_threads(args.threads)
+    masks = [m.strip() for m in args.masks.split(",") if m.strip()]
+    bad = [m for m in masks if m not in MASK_SOURCES]
+    if bad or not masks:
+        raise InvalidInputError(f"--masks {args.masks!r}: valid sources are {list(MASK_SOURCES)}")
+    tracker = TrackerConfig.from_dict(_tracker_overrides(args.track_set))
+    n_frames = 30 if args.frames is None else args.frames
+    intrinsics = CameraIntrinsics.from_spec(args.intrinsics)
+    t0 = time.perf_counter()
+    sequences = render_benchmark_sequences(args.sequences, n_frames, seed=args.seed,
+                                           intrinsics=intrinsics, step_deg=args.step_deg)
+    render_s = time.perf_counter() - t0
+    est = PoseEstimator.from_config(args.config)
+    result: dict[str, Any] = {
+        "config": args.config, "threads": args.threads, "torch": torch.__version__,
+        "sequences": args.sequences, "frames": n_frames, "seed": args.seed,
+        "step_deg": args.step_deg, "intrinsics": dataclasses.asdict(intrinsics),
+        "tracker": {k: list(v) if isinstance(v, tuple) else v
+                    for k, v in dataclasses.asdict(tracker).items()},
+        "render_s": render_s, "results": {}}
+    for source in masks:
+        res = compare_tracking(est, sequences, masks=source, tracker_config=tracker)
+        result["results"][source] = {"summary": res["summary"], "per_sequence": res["sequences"]}
+        rows = [{"masks": source, "method": m, **v} for m, v in res["summary"].items()]
+        print(_table(rows))
+        ind, trk = res["summary"]["independent"], res["summary"]["tracking"]
+        print(f"  {source}: tracking is {ind['ms_per_frame'] / trk['ms_per_frame']:.2f}x "
+              "faster per frame")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     import torch
 
     if args.what == "ablation":
         return _run_ablation(args)
+    if args.what == "tracking":
+        return _run_tracking(args)
     if args.what == "train":
         settings = dict(TRAIN_SETTINGS)
         if args.setting:
@@ -316,7 +387,8 @@ def register(subparsers) -> None:
     """Add ``priorpose bench`` to the CLI."""
     p = subparsers.add_parser("bench", help="CPU latency / throughput / fusion benchmarks",
                               description=__doc__.split("\n\n")[0])
-    p.add_argument("what", nargs="?", choices=("model", "fusion", "all", "ablation", "train"),
+    p.add_argument("what", nargs="?",
+                   choices=("model", "fusion", "all", "ablation", "train", "tracking"),
                    default="all")
     p.add_argument("--presets", default="cpu-small,paper")
     p.add_argument("--tokens", default=",".join(map(str, TOKENS)))
@@ -344,4 +416,18 @@ def register(subparsers) -> None:
     a.add_argument("--limit", type=int, default=None, help="evaluate the first N test frames")
     a.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="training-config override applied to every variant (repeatable)")
+    k = p.add_argument_group("tracking")
+    k.add_argument("--sequences", type=int, default=3, help="rendered sequences")
+    k.add_argument("--frames", type=int, default=None, help="frames per sequence (default 30)")
+    k.add_argument("--seed", type=int, default=0, help="scene seed of the first sequence")
+    k.add_argument("--step-deg", type=float, default=1.5,
+                   help="the camera's turn about the table per frame (degrees)")
+    k.add_argument("--intrinsics", default="camera25",
+                   help="the rendered camera: 'camera25', 'real275' or a JSON file")
+    k.add_argument("--masks", default="gt,segmenter",
+                   help="mask sources, from 'gt' (ground-truth masks and categories for both "
+                        "methods) and 'segmenter' (the estimator's)")
+    k.add_argument("--config", default="default", help="estimator config or preset")
+    k.add_argument("--track-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a TrackerConfig field (repeatable), e.g. detect_every=3")
     p.set_defaults(func=_run)

@@ -28,6 +28,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "are not times in seconds (default 30)")
     p.add_argument("--limit", type=int, default=None,
                    help="with --frames: estimate only the first N frames")
+    p.add_argument("--track", action="store_true",
+                   help="with --frames: track the objects from frame to frame (PoseTracker, "
+                        "docs/tracking.md) instead of estimating each frame on its own; each "
+                        "object gets a track_id")
+    p.add_argument("--detect-every", type=int, default=None, metavar="N",
+                   help="with --track: run the segmenter every N frames (default 5; between, "
+                        "tracked objects follow their own masks)")
     p.add_argument("--masks", default=None,
                    help="label PNG: each value other than 0 and 255 is one instance (ascending "
                         "ids); a binary 0/255 mask is one instance; omit to run the configured "
@@ -47,6 +54,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from priorpose.errors import InvalidInputError
 
+    if (args.track or args.detect_every is not None) and args.frames is None:
+        raise InvalidInputError("--track and --detect-every follow the objects of a sequence: "
+                                "pass --frames DIR|FILE.bag")
+    if args.detect_every is not None and not args.track:
+        raise InvalidInputError("--detect-every is a tracking option: add --track")
     if args.frames is not None:
         if args.color or args.depth or args.masks or args.categories:
             raise InvalidInputError("--frames estimates every frame of a folder or recording "
@@ -62,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 def _run_frames(args: argparse.Namespace) -> int:
     import sys
 
-    from priorpose import PoseEstimator
+    from priorpose import PoseEstimator, PoseTracker
     from priorpose.estimator.stream import predict_frames
     from priorpose.sources import open_frames
 
@@ -70,19 +82,25 @@ def _run_frames(args: argparse.Namespace) -> int:
                          fps=args.fps)
     overrides = {k: v for k, v in (("checkpoint", args.checkpoint), ("device", args.device)) if v}
     est = PoseEstimator.from_config(args.config, **overrides)
+    tracker = None
+    if args.track:
+        tracker = PoseTracker(est, **({} if args.detect_every is None
+                                      else {"detect_every": args.detect_every}))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "frames.jsonl"
     n = failed = 0
     with open(path, "w") as f:
-        for rec in predict_frames(est, source, limit=args.limit):
+        for rec in predict_frames(est, source, limit=args.limit, tracker=tracker):
             f.write(json.dumps(rec) + "\n")
             f.flush()
             n += 1
             if rec["ok"]:
                 ok = sum(o["status"] == "ok" for o in rec["objects"])
+                ids = ("  tracks " + ",".join(str(o["track_id"]) for o in rec["objects"]
+                                              if o["track_id"] is not None)) if tracker else ""
                 print(f"[{rec['frame']}] t={rec['timestamp_s']:.3f} s  {len(rec['objects'])} "
-                      f"objects, {ok} ok  {rec['timings_ms']['total']:.0f} ms")
+                      f"objects, {ok} ok{ids}  {rec['timings_ms']['total']:.0f} ms")
             else:
                 failed += 1
                 print(f"[{rec['frame']}] failed: {rec['error']['type']}: "

@@ -7,5 +7,7 @@ from priorpose.estimator.config import (
     load_config,
 )
 from priorpose.estimator.estimator import PoseEstimator
+from priorpose.estimator.tracker import PoseTracker, Track, TrackedObject, TrackerConfig
 
-__all__ = ["ComponentConfig", "EstimatorConfig", "PoseEstimator", "available_presets", "load_config"]
+__all__ = ["ComponentConfig", "EstimatorConfig", "PoseEstimator", "PoseTracker", "Track",
+           "TrackedObject", "TrackerConfig", "available_presets", "load_config"]

@@ -271,26 +271,30 @@ class PoseEstimator:
                 self._refine(batch, poses, ok)
         return [_plausible(p, batch.priors[j]) for j, p in enumerate(poses)]
 
-    def _refine(self, batch: ObservationBatch, poses: list[ObjectPose], ok: list[int]) -> None:
-        """Refine ``poses[j]`` for ``j`` in ``ok`` in place of the list.
+    def _refine(self, batch: ObservationBatch, poses: list[ObjectPose], ok: list[int],
+                refiner: Refiner | None = None) -> None:
+        """Refine ``poses[j]`` for ``j`` in ``ok`` in place of the list, with ``refiner``
+        (default: the configured one).
 
         The refiner gets copies: an object whose refinement raises, or returns something
         that is not a valid pose, keeps its unrefined pose with the reason in
         ``extras["refine_error"]``; the other objects keep their refinements.
         """
-        name = type(self.refiner).__name__
+        refiner = refiner or self.refiner
+        assert refiner is not None
+        name = type(refiner).__name__
 
         def keep(j: int, why: str) -> None:
             poses[j] = poses[j].replace(extras={**poses[j].extras, "refine_error": why})
 
         try:
-            refined = list(self.refiner.refine(batch.subset(ok), [poses[j].copy() for j in ok]))
+            refined = list(refiner.refine(batch.subset(ok), [poses[j].copy() for j in ok]))
             if len(refined) != len(ok):
                 raise RuntimeError(f"returned {len(refined)} poses for {len(ok)} objects")
         except Exception as e:
             if len(ok) > 1:  # find the object that breaks it
                 for j in ok:
-                    self._refine(batch, poses, [j])
+                    self._refine(batch, poses, [j], refiner)
                 return
             keep(ok[0], f"refiner {name} failed: {type(e).__name__}: {e}")
             return

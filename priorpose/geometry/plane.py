@@ -14,7 +14,7 @@ import numpy as np
 
 from priorpose.errors import InvalidInputError
 
-__all__ = ["PlaneFit", "fit_plane_ransac"]
+__all__ = ["PlaneFit", "fit_plane_ransac", "least_squares_plane"]
 
 
 class PlaneFit(NamedTuple):
@@ -31,8 +31,9 @@ class PlaneFit(NamedTuple):
     inliers: np.ndarray
 
 
-def _least_squares_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """The total-least-squares plane of ``(N, 3)`` points (smallest principal axis)."""
+def least_squares_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(normal (3,), offset)``: the total-least-squares plane ``normal . p + offset = 0`` of
+    ``(N, 3)`` points (the normal is their smallest principal axis, its sign not oriented)."""
     centre = points.mean(axis=0)
     _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
     normal = vt[-1]
@@ -96,5 +97,5 @@ def fit_plane_ransac(
     inliers = np.abs(pts @ normals[best] + offsets[best]) < threshold
     if inliers.sum() < 3:
         return PlaneFit(normals[best], float(offsets[best]), inliers)
-    normal, offset = _least_squares_plane(pts[inliers])
+    normal, offset = least_squares_plane(pts[inliers])
     return PlaneFit(normal, offset, np.abs(pts @ normal + offset) < threshold)

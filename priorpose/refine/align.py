@@ -27,12 +27,14 @@ handle). For each object, around the input pose ``(R0, t0, s0)``:
    covers; symmetric categories keep the rotation about y closest to the input's.
 
 Per object, ``extras["refine"]`` records the decision (``accepted``, ``reason``), the width,
-the hypotheses, both scores and ``ms``.
+the hypotheses, both scores (``score_*`` with the agreement term, ``fit_score_*`` the shape
+score alone: comparable between poses of one observation whatever their input) and ``ms``.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -60,7 +62,11 @@ from priorpose.refine.shape_fit import (
     prior_shape_metric,
     snap_up,
 )
-from priorpose.refine.support_plane import estimate_support_plane
+from priorpose.refine.support_plane import (
+    SupportPlane,
+    estimate_support_plane,
+    refit_support_plane,
+)
 
 __all__ = ["AlignRefiner", "AlignConfig", "rotation_uncertainty_deg"]
 
@@ -172,20 +178,39 @@ class AlignRefiner(Refiner):
         self.config = config or AlignConfig()
         self.seed = int(seed)
 
-    def refine(self, batch: ObservationBatch, poses: list[ObjectPose]) -> list[ObjectPose]:
-        """One pose per batch item: the best-scoring candidate, else the input (with a reason)."""
+    def refine(self, batch: ObservationBatch, poses: list[ObjectPose],
+               planes: Sequence[SupportPlane | None] | None = None) -> list[ObjectPose]:
+        """One pose per batch item: the best-scoring candidate, else the input (with a reason).
+
+        Args:
+            batch: the objects.
+            poses: one input pose per object.
+            planes: optional, per object, a predicted support plane (e.g. the last frame's, as
+                the :class:`~priorpose.estimator.PoseTracker` carries it): it is refitted
+                (:func:`~priorpose.refine.support_plane.refit_support_plane`) instead of
+                searched for, and searched for where the refit fails.
+
+        The plane used is returned in ``extras["support_plane"]`` (a
+        :class:`~priorpose.refine.support_plane.SupportPlane`, camera frame; absent when
+        none was found).
+        """
         def one(i: int) -> ObjectPose:
             t0 = time.perf_counter()
             pose = poses[i]
+            plane = None
             try:
-                new_pose, info = self._refine_one(
+                new_pose, info, plane = self._refine_one(
                     batch.frame, batch.detections[i], batch.observations[i].points, pose,
-                    batch.priors[i] if i < len(batch.priors) else None)
+                    batch.priors[i] if i < len(batch.priors) else None,
+                    planes[i] if planes is not None else None)
             except Exception as e:  # a refiner must never turn a pose into an error
                 new_pose, info = pose, {"accepted": False,
                                         "reason": f"failed: {type(e).__name__}: {e}"}
             info["ms"] = (time.perf_counter() - t0) * 1e3
-            return new_pose.replace(extras={**pose.extras, "refine": info})
+            extras = {k: v for k, v in pose.extras.items() if k != "support_plane"}
+            if plane is not None:
+                extras["support_plane"] = plane
+            return new_pose.replace(extras={**extras, "refine": info})
 
         workers = min(int(self.config.workers), len(poses))
         if workers <= 1:
@@ -207,11 +232,14 @@ class AlignRefiner(Refiner):
 
     def _refine_one(self, frame: RGBDFrame, detection: Detection, observed: np.ndarray,
                     pose: ObjectPose, prior: CategoryPrior | None,
-                    ) -> tuple[ObjectPose, dict[str, Any]]:
+                    predicted_plane: SupportPlane | None = None,
+                    ) -> tuple[ObjectPose, dict[str, Any], SupportPlane | None]:
         cfg = self.config
+        plane = None
 
-        def keep(reason: str, **more: Any) -> tuple[ObjectPose, dict[str, Any]]:
-            return pose, {"accepted": False, "reason": reason, **more}
+        def keep(reason: str, **more: Any
+                 ) -> tuple[ObjectPose, dict[str, Any], SupportPlane | None]:
+            return pose, {"accepted": False, "reason": reason, **more}, plane
 
         if not pose.ok:
             return keep(f"input pose is not ok ({pose.status.value})")
@@ -227,8 +255,12 @@ class AlignRefiner(Refiner):
         shape, shape_kind = found
         symmetric = prior is not None and prior.symmetry.kind == "continuous_y"
 
-        plane = None
-        if cfg.use_support_plane:
+        refit = False
+        if cfg.use_support_plane and predicted_plane is not None:
+            plane = refit_support_plane(frame, detection.mask, points, predicted_plane,
+                                        seed=self.seed)
+            refit = plane is not None
+        if cfg.use_support_plane and plane is None:
             plane = estimate_support_plane(frame, detection.mask, points, seed=self.seed)
         R0, t0, s0 = pose.rotation, pose.translation, pose.scale
         up, snapped = R0[:, 1], False
@@ -273,9 +305,11 @@ class AlignRefiner(Refiner):
         best_score, best, kind = max(candidates, key=lambda c: c[0])
         info: dict[str, Any] = {
             "score_before": candidates[0][0], "score_after": best_score,
+            "fit_score_before": start.score, "fit_score_after": best.score,
             "fitness_before": start.fitness, "fitness_after": best.fitness,
             "width_deg": width, "uncertainty_deg": uncertainty, "n_hypotheses": len(yaws),
-            "support_plane": plane is not None, "snapped_up": snapped, "shape": shape_kind,
+            "support_plane": plane is not None, "plane_refit": refit, "snapped_up": snapped,
+            "shape": shape_kind,
         }
         if kind == "input":
             return keep("no candidate scored higher than the input", **info)
@@ -292,4 +326,4 @@ class AlignRefiner(Refiner):
                     translation_change_m=float(np.linalg.norm(t - t0)),
                     scale_change=float(best.scale / s0 - 1.0))
         return pose.replace(rotation=R, translation=t, size=size), \
-            {"accepted": True, "reason": "higher score", **info}
+            {"accepted": True, "reason": "higher score", **info}, plane

@@ -13,14 +13,15 @@ import numpy as np
 from scipy.ndimage import binary_dilation
 
 from priorpose.core.frame import RGBDFrame
-from priorpose.geometry.plane import fit_plane_ransac
+from priorpose.geometry.plane import fit_plane_ransac, least_squares_plane
 
-__all__ = ["SupportPlane", "estimate_support_plane"]
+__all__ = ["SupportPlane", "estimate_support_plane", "refit_support_plane"]
 
 
 @dataclass(frozen=True)
 class SupportPlane:
-    """A plane ``normal . p + offset = 0`` (camera frame, m) with its RANSAC inlier ratio."""
+    """A plane ``normal . p + offset = 0`` (camera frame, m) with the fraction of the
+    surroundings it holds (``inlier_ratio``)."""
 
     normal: np.ndarray
     offset: float
@@ -29,6 +30,64 @@ class SupportPlane:
     def height(self, points_cam: np.ndarray) -> np.ndarray:
         """``(N,)`` signed distances (m) of ``(N, 3)`` points above the plane."""
         return np.asarray(points_cam) @ self.normal + self.offset
+
+    def moved(self, R: np.ndarray, t: np.ndarray) -> SupportPlane:
+        """The plane carried by the rigid motion ``p -> R p + t`` (e.g. into another camera
+        frame): a point at height h above this plane is at height h above the result."""
+        normal = np.asarray(R, dtype=np.float64) @ self.normal
+        return SupportPlane(normal, float(self.offset - normal @ np.asarray(t, np.float64)),
+                            self.inlier_ratio)
+
+
+def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray, margin: float,
+                  max_points: int, rng: np.random.Generator) -> np.ndarray | None:
+    """``(K, 3)`` depth points around the mask (camera, m): the mask's box grown by ``margin``
+    times its size on each side, minus the mask dilated by 3 px, within twice the object's
+    extent of it, at most ``max_points`` (a random subset); None with fewer than 50."""
+    ys, xs = np.nonzero(mask)
+    if ys.size == 0 or len(object_points) < 3:
+        return None
+    H, W = mask.shape
+    h, w = ys.max() - ys.min() + 1, xs.max() - xs.min() + 1
+    y0, y1 = max(0, int(ys.min() - margin * h)), min(H, int(ys.max() + 1 + margin * h))
+    x0, x1 = max(0, int(xs.min() - margin * w)), min(W, int(xs.max() + 1 + margin * w))
+    # the ring: the window minus the dilated mask, with valid depth (computed on the window only)
+    ring = ~binary_dilation(mask[y0:y1, x0:x1], iterations=3) & frame.valid_depth[y0:y1, x0:x1]
+    vs, us = np.nonzero(ring)
+    vs, us = vs + y0, us + x0
+    if vs.size < 50:
+        return None
+    if vs.size > max_points:
+        pick = rng.choice(vs.size, max_points, replace=False)
+        vs, us = vs[pick], us[pick]
+    around = frame.intrinsics.backproject(us, vs, frame.depth[vs, us])
+    centre = np.median(object_points, axis=0)
+    extent = float(np.linalg.norm(np.ptp(object_points, axis=0)))
+    around = around[np.linalg.norm(around - centre, axis=1) < 2.0 * extent + 0.02]
+    return around if len(around) >= 50 else None
+
+
+def _inlier_threshold(object_points: np.ndarray) -> float:
+    """The plane inlier distance (m) at the object's depth: depth noise grows with distance."""
+    return max(0.003, 0.005 * float(np.median(object_points, axis=0)[2]))
+
+
+def _supporting(normal: np.ndarray, offset: float, ratio: float, object_points: np.ndarray,
+                threshold: float, min_inlier_ratio: float) -> SupportPlane | None:
+    """The plane oriented towards the camera, if it holds ``min_inlier_ratio`` of the
+    surroundings and the object stands on it (on the camera's side, touching it)."""
+    if ratio < min_inlier_ratio:
+        return None
+    if offset < 0:  # orient towards the camera (the origin)
+        normal, offset = -normal, -offset
+    plane = SupportPlane(np.asarray(normal, dtype=np.float64), float(offset), float(ratio))
+    heights = plane.height(object_points)
+    top = float(np.percentile(heights, 98))
+    if np.median(heights) <= 0 or top <= 0:
+        return None  # the object is not on the camera side: a wall behind it, not a support
+    if float(np.percentile(heights, 2)) > max(0.25 * top, 2 * threshold):
+        return None  # the object floats above this plane: not what it stands on
+    return plane
 
 
 def estimate_support_plane(
@@ -59,44 +118,55 @@ def estimate_support_plane(
         seed: seed of the subsampling and the RANSAC draws (the plane is a function of the
             frame, the mask and the seed; no process-wide generator).
     """
-    ys, xs = np.nonzero(mask)
-    if ys.size == 0 or len(object_points) < 3:
-        return None
-    H, W = mask.shape
-    h, w = ys.max() - ys.min() + 1, xs.max() - xs.min() + 1
-    y0, y1 = max(0, int(ys.min() - margin * h)), min(H, int(ys.max() + 1 + margin * h))
-    x0, x1 = max(0, int(xs.min() - margin * w)), min(W, int(xs.max() + 1 + margin * w))
-    # the ring: the window minus the dilated mask, with valid depth (computed on the window only)
-    ring = ~binary_dilation(mask[y0:y1, x0:x1], iterations=3) & frame.valid_depth[y0:y1, x0:x1]
-    vs, us = np.nonzero(ring)
-    vs, us = vs + y0, us + x0
-    if vs.size < 50:
-        return None
     rng = np.random.default_rng(seed)
-    if vs.size > max_points:
-        pick = rng.choice(vs.size, max_points, replace=False)
-        vs, us = vs[pick], us[pick]
-    around = frame.intrinsics.backproject(us, vs, frame.depth[vs, us])
-    centre = np.median(object_points, axis=0)
-    extent = float(np.linalg.norm(np.ptp(object_points, axis=0)))
-    around = around[np.linalg.norm(around - centre, axis=1) < 2.0 * extent + 0.02]
-    if len(around) < 50:
+    around = _surroundings(frame, mask, object_points, margin, max_points, rng)
+    if around is None:
         return None
-    threshold = max(0.003, 0.005 * float(centre[2]))  # depth noise grows with distance
+    threshold = _inlier_threshold(object_points)
     fit = fit_plane_ransac(around, threshold, 300, rng)
     if fit is None:
         return None
-    ratio = float(fit.inliers.mean())
-    if ratio < min_inlier_ratio:
+    return _supporting(fit.normal, fit.offset, float(fit.inliers.mean()), object_points,
+                       threshold, min_inlier_ratio)
+
+
+def refit_support_plane(
+    frame: RGBDFrame,
+    mask: np.ndarray,
+    object_points: np.ndarray,
+    predicted: SupportPlane,
+    *,
+    capture: float = 3.0,
+    margin: float = 0.6,
+    max_points: int = 4000,
+    min_inlier_ratio: float = 0.3,
+    seed: int = 0,
+) -> SupportPlane | None:
+    """The plane the object stands on, refitted from a prediction instead of searched for.
+
+    For a sequence: ``predicted`` is the last frame's plane carried into this frame (e.g. by
+    the object's motion). The same surroundings as :func:`estimate_support_plane` within
+    ``capture`` x its inlier distance of ``predicted`` are fitted by least squares, twice
+    (the second time on the first fit's inliers); the acceptance rule is
+    :func:`estimate_support_plane`'s. None when the prediction holds too few of the
+    surroundings (then search with :func:`estimate_support_plane`).
+
+    Args:
+        frame, mask, object_points, margin, max_points, min_inlier_ratio, seed: as
+            :func:`estimate_support_plane`.
+        predicted: the expected plane (camera frame of ``frame``).
+        capture: how far from ``predicted`` a point may lie to take part, in inlier distances.
+    """
+    rng = np.random.default_rng(seed)
+    around = _surroundings(frame, mask, object_points, margin, max_points, rng)
+    if around is None:
         return None
-    normal, offset = fit.normal, fit.offset
-    if offset < 0:  # orient towards the camera (the origin)
-        normal, offset = -normal, -offset
-    plane = SupportPlane(normal, offset, ratio)
-    heights = plane.height(object_points)
-    top = float(np.percentile(heights, 98))
-    if np.median(heights) <= 0 or top <= 0:
-        return None  # the object is not on the camera side: a wall behind it, not a support
-    if float(np.percentile(heights, 2)) > max(0.25 * top, 2 * threshold):
-        return None  # the object floats above this plane: not what it stands on
-    return plane
+    threshold = _inlier_threshold(object_points)
+    normal, offset = np.asarray(predicted.normal, dtype=np.float64), float(predicted.offset)
+    for reach in (capture * threshold, threshold):
+        near = np.abs(around @ normal + offset) < reach
+        if near.sum() < max(50, min_inlier_ratio * len(around)):
+            return None
+        normal, offset = least_squares_plane(around[near])
+    ratio = float((np.abs(around @ normal + offset) < threshold).mean())
+    return _supporting(normal, offset, ratio, object_points, threshold, min_inlier_ratio)

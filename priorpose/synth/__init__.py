@@ -1,7 +1,8 @@
 """Synthetic RGB-D data: procedural NOCS-category meshes, table-top scenes, raycast rendering.
 
 ``generate_instance`` -> ``sample_scene`` -> ``render_scene`` gives a frame with instance
-mask, NOCS map and ground-truth poses; see ``docs/synthetic.md``.
+mask, NOCS map and ground-truth poses; ``orbit_camera_path`` -> ``render_sequence`` the
+frames of a camera moving round the table; see ``docs/synthetic.md``.
 """
 
 from priorpose.synth.meshes import (
@@ -20,6 +21,7 @@ from priorpose.synth.render import (
     render_scene,
 )
 from priorpose.synth.scene import SPLITS, Scene, SceneObject, instance_seed, sample_scene
+from priorpose.synth.sequence import orbit_camera_path, render_sequence, scene_seen_from
 
 __all__ = [
     "CATEGORIES",
@@ -38,4 +40,7 @@ __all__ = [
     "SceneObject",
     "instance_seed",
     "sample_scene",
+    "orbit_camera_path",
+    "render_sequence",
+    "scene_seen_from",
 ]

@@ -22,7 +22,7 @@ from priorpose.synth.meshes import CATEGORIES, SynthInstance, generate_instance
 from priorpose.synth.meshes._build import normalize_nocs
 
 __all__ = ["SPLITS", "METRIC_SIZE_RANGES", "SceneObject", "Scene", "sample_scene",
-           "instance_seed"]
+           "instance_seed", "look_at"]
 
 #: Split name -> the half-open range of instance seeds it draws from (disjoint).
 SPLITS: dict[str, tuple[int, int]] = {
@@ -122,20 +122,29 @@ def instance_seed(split: str, scene_seed: int, index: int) -> int:
     return lo + int.from_bytes(h, "little") % (hi - lo)
 
 
+def look_at(centre: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.ndarray:
+    """``(4, 4)`` ``T_world_from_cam`` of an OpenCV camera at ``centre`` (world, m) looking at
+    ``target``, its x axis horizontal (world z up) before a ``roll`` (rad) about its optical
+    axis; the camera must not look straight down or up."""
+    centre = np.asarray(centre, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - centre
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], 1) @ rotation_about_axis("z", float(roll))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, centre
+    return T
+
+
 def _camera_pose(rng: np.random.Generator, target: np.ndarray) -> np.ndarray:
     """A look-at camera: distance 0.3-1.2 m, elevation 20-70 deg, roll within +-5 deg."""
     dist = rng.uniform(0.3, 1.2)
     elev, azim = np.radians(rng.uniform(20, 70)), rng.uniform(0, 2 * np.pi)
     centre = target + dist * np.array([np.cos(elev) * np.cos(azim),
                                        np.cos(elev) * np.sin(azim), np.sin(elev)])
-    z = (target - centre) / dist
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z], 1) @ rotation_about_axis("z", np.radians(rng.uniform(-5, 5)))
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, centre
-    return T
+    return look_at(centre, target, np.radians(rng.uniform(-5, 5)))
 
 
 def _random_color(rng: np.random.Generator) -> np.ndarray:

@@ -1,0 +1,717 @@
+"""Pose tracking: the poses of one frame are the hypotheses of the next.
+
+A :class:`PoseTracker` wraps a :class:`~priorpose.estimator.PoseEstimator` and is fed the
+frames of one camera in order (``for item in source: tracker.update(item.frame)``). Per frame:
+
+1. **Hypotheses.** Each live track predicts its pose in the new frame from its last pose,
+   moved by its last frame-to-frame motion (``motion: constant_velocity``; ``static`` keeps
+   the last pose). Its table plane, kept in the object's own frame, moves with it.
+2. **Masks.** Detections come from the caller, or from the estimator's segmenter every
+   ``detect_every`` frames (and on every frame while no track is followed or one is lost). On
+   a frame with detections, tracks and detections are associated one to one (Hungarian,
+   :func:`scipy.optimize.linear_sum_assignment`): a pair is admissible when their categories
+   agree (a detection without one agrees with any), the 2D box of the track's hypothesis (its
+   3D box projected) overlaps the detection's box by at least ``min_iou``, and the centre of
+   the detection's observed points lies within ``max_centre_distance`` x ``||s||`` (at least
+   ``min_centre_distance_m``) of where the track's observed centre moved with the
+   hypothesis; the cost is ``(1 - IoU) + distance / gate``. On a frame without detections
+   each track found in the previous frame takes the pixels whose depth point lies in its
+   hypothesis' 3D box grown by ``box_margin`` (the closest box, in box units, where boxes
+   overlap), less those within ``min_height_m`` of the table.
+3. **Tracked objects** (found in the previous frame) are refined from their hypothesis by the
+   ``align`` refiner (:mod:`priorpose.refine.align`), without the network: the hypothesis has
+   no second rotation estimate, so the yaw search half-width is the tracker's
+   ``search_width_deg`` (``n_hypotheses`` yaws across it; 1: the registration alone, which
+   follows a small turn by itself), the registration starts at the finer distances
+   ``icp_distances``, and the table plane is refitted from the carried one
+   (:func:`~priorpose.refine.support_plane.refit_support_plane`) instead of searched for by
+   RANSAC. The other parameters (shape, up snapping, box re-measurement, score) are those of
+   the estimator's own ``align`` refiner when it has one.
+4. **Re-detection**: a tracked object whose shape score (``extras["refine"]["fit_score_*"]``,
+   the score the refiner ranks poses by, without the agreement term) falls below
+   ``min_score`` or more than ``max_score_drop`` below the track's running mean, and a track
+   found again after it was missed, are estimated by the full estimator (backend and refiner)
+   on their mask. For the first kind the tracked pose competes: the higher shape score on the
+   same observation (same points, same plane search) wins.
+5. **New objects**: detections no track takes are estimated by the full estimator (with its
+   classifier where they have no category) and start new tracks; a detection whose pose is
+   not ``ok`` starts none and is returned with ``track_id`` None.
+6. **Lost tracks**: a track that is looked for (on a frame with detections, or by its own
+   mask) and not found is missed; after ``max_missed`` misses in a row it is dropped. Track
+   ids count up from 0 and are never reused.
+
+Each returned pose carries ``extras["track"]``: ``id``, ``mode`` (one of
+:data:`TRACK_MODES`), ``age`` (frames since the track started) and ``fit_score``.
+
+Convention: poses as everywhere (``p_cam = ||s|| R p_nocs + t``, OpenCV camera frame, m). The
+tracker assumes one camera with fixed intrinsics (:meth:`PoseTracker.reset` for another) and
+objects that stay put or move smoothly; the camera may move.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.transform import Rotation, Slerp
+
+from priorpose.backends.base import ObservationBatch
+from priorpose.checks import check_known_keys
+from priorpose.core.detection import Detection
+from priorpose.core.frame import RGBDFrame
+from priorpose.core.pose import ObjectPose, PoseStatus
+from priorpose.errors import ConfigError, InvalidInputError, TrackingError
+from priorpose.estimator.estimator import PoseEstimator, _plausible, _pose_problem
+from priorpose.refine.align import AlignConfig, AlignRefiner
+from priorpose.refine.support_plane import (
+    SupportPlane,
+    estimate_support_plane,
+    refit_support_plane,
+)
+
+__all__ = ["TrackerConfig", "Track", "TrackedObject", "PoseTracker", "TRACK_MODES",
+           "pixel_box_iou"]
+
+#: How a returned pose was obtained: ``"new"`` (a detection that started a track: full
+#: estimator), ``"tracked"`` (refined from the track's hypothesis), ``"redetected"`` (full
+#: estimator on a track's mask, after its score dropped or it was lost), ``"untracked"`` (a
+#: detection whose pose is not ok: no track).
+TRACK_MODES = ("new", "tracked", "redetected", "untracked")
+
+_MOTIONS = ("constant_velocity", "static")
+_SIZES = ("track", "frame")
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Parameters of :class:`PoseTracker` (the module docstring says where each acts).
+
+    Attributes:
+        detect_every: without detections from the caller, run the estimator's segmenter on
+            every ``detect_every``-th frame (1: every frame); between, tracked objects take
+            the pixels of their hypothesis' box. New objects are found at most this many
+            frames late.
+        min_iou: association: the smallest 2D box IoU of a track's hypothesis and a detection.
+        max_centre_distance: association: the largest distance between a track's predicted
+            observed centre and a detection's, a fraction of ``||s||`` ...
+        min_centre_distance_m: ... but at least this (m).
+        search_width_deg: half-width of the yaw search of a tracked object (degrees).
+        n_hypotheses: yaws across ``+-search_width_deg`` (1: the registration from the
+            hypothesis alone; odd numbers include the hypothesis' own yaw).
+        icp_distances: coarse-to-fine registration distances of a tracked object (shape units,
+            as :class:`~priorpose.refine.align.AlignConfig`'s; it starts near the answer).
+        min_score: re-detect a tracked object whose shape score is below this ...
+        max_score_drop: ... or more than this below its running mean.
+        score_momentum: weight of the past in that running mean (exponential, in [0, 1)).
+        max_missed: drop a track after it was looked for and not found this many times in a
+            row.
+        box_margin: a tracked object's own mask: its hypothesis box grown by this fraction of
+            its size on each side ...
+        box_margin_m: ... plus this (m) ...
+        min_height_m: ... without the pixels less than this above the table (m).
+        motion: ``"constant_velocity"`` (the hypothesis is the last pose moved by the last
+            frame-to-frame motion) or ``"static"`` (the last pose).
+        smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
+            by slerp, translation linearly); 0 returns the refined pose as it is.
+        size: ``"track"``: a tracked object's size is the mean of its sizes since its last
+            full estimate (an object keeps its size; the refiner re-measures it per frame);
+            ``"frame"``: the frame's own measurement.
+    """
+
+    detect_every: int = 5
+    min_iou: float = 0.1
+    max_centre_distance: float = 0.5
+    min_centre_distance_m: float = 0.03
+    search_width_deg: float = 10.0
+    n_hypotheses: int = 1
+    icp_distances: tuple[float, ...] = (0.04, 0.02)
+    min_score: float = 0.3
+    max_score_drop: float = 0.2
+    score_momentum: float = 0.7
+    max_missed: int = 3
+    box_margin: float = 0.1
+    box_margin_m: float = 0.01
+    min_height_m: float = 0.006
+    motion: str = "constant_velocity"
+    smoothing: float = 0.0
+    size: str = "track"
+
+    def __post_init__(self) -> None:
+        for key in ("detect_every", "n_hypotheses", "max_missed"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ConfigError(f"tracker {key} must be an integer >= 1, got {v!r}")
+        for key in ("min_iou", "max_centre_distance", "min_centre_distance_m",
+                    "search_width_deg", "max_score_drop", "box_margin", "box_margin_m",
+                    "min_height_m"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
+                raise ConfigError(f"tracker {key} must be a number >= 0, got {v!r}")
+        if isinstance(self.min_score, bool) or not isinstance(self.min_score, (int, float)):
+            raise ConfigError(f"tracker min_score must be a number, got {self.min_score!r}")
+        if not self.min_iou <= 1.0:
+            raise ConfigError(f"tracker min_iou must be in [0, 1], got {self.min_iou}")
+        for key in ("smoothing", "score_momentum"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
+                raise ConfigError(f"tracker {key} must be in [0, 1), got {v!r}")
+        if self.motion not in _MOTIONS:
+            raise ConfigError(f"tracker motion {self.motion!r} is not valid. Valid: "
+                              f"{list(_MOTIONS)}")
+        if self.size not in _SIZES:
+            raise ConfigError(f"tracker size {self.size!r} is not valid. Valid: {list(_SIZES)}")
+        d = self.icp_distances
+        if isinstance(d, (str, int, float)) or len(d) < 1 or any(
+                isinstance(x, bool) or not isinstance(x, (int, float)) or not x > 0 for x in d):
+            raise ConfigError(f"tracker icp_distances must be a list of positive distances, "
+                              f"got {d!r}")
+        object.__setattr__(self, "icp_distances", tuple(float(x) for x in d))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | TrackerConfig) -> TrackerConfig:
+        """Validate a mapping; unknown keys raise :class:`ConfigError` listing the valid ones."""
+        if isinstance(d, TrackerConfig):
+            return d
+        if not isinstance(d, Mapping):
+            raise ConfigError(f"a tracker config must be a mapping, got {type(d).__name__}")
+        check_known_keys(d, [f.name for f in dataclasses.fields(cls)], where="tracker config")
+        return cls(**d)
+
+
+@dataclass(eq=False)
+class Track:
+    """One followed object (the tracker's state: read it, do not change it).
+
+    Attributes:
+        id: the track id (0, 1, ... in order of creation; never reused).
+        category: the category, fixed when the track starts.
+        pose: the last pose (camera frame of the frame it was last found in).
+        previous: the pose of the frame before that, when the track was tracked there too
+            (the constant-velocity model's motion is between the two); else None.
+        points_centre: ``(3,)`` median of its last observed points (camera frame, m).
+        plane: the table it stands on, in its own metric frame (``p_cam = R p + t`` of
+            ``pose``), or None.
+        reference_score: the running mean of its shape scores.
+        sizes: the sizes (m) since its last full estimate, one per frame.
+        model_points: the backend's reconstruction from its last full estimate, or None.
+        start_frame: the tracker frame it started in; ``last_frame``: where it was last found.
+        missed: looked for and not found this many times in a row.
+    """
+
+    id: int
+    category: str
+    pose: ObjectPose
+    previous: ObjectPose | None
+    points_centre: np.ndarray
+    plane: SupportPlane | None
+    reference_score: float | None
+    sizes: list[np.ndarray]
+    model_points: np.ndarray | None
+    start_frame: int
+    last_frame: int
+    missed: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class TrackedObject:
+    """One object of a frame, as :meth:`PoseTracker.update` returns it.
+
+    Attributes:
+        track_id: the track's id; None for a detection whose pose is not ok (no track).
+        pose: the pose (``extras["track"]`` says how it was obtained).
+        mask: ``(H, W)`` bool, the pixels it was estimated from.
+        detection: the index of the detection in this frame's detections, or None for a
+            tracked object's own mask.
+        mode: one of :data:`TRACK_MODES`.
+        detection_score: the detection's score (1 for a tracked object's own mask).
+    """
+
+    track_id: int | None
+    pose: ObjectPose
+    mask: np.ndarray
+    detection: int | None
+    mode: str
+    detection_score: float = 1.0
+
+    def box_xyxy(self) -> np.ndarray:
+        """``(4,)`` the mask's box ``(x1, y1, x2, y2)`` px, inclusive (zeros for an empty mask)."""
+        return Detection(self.mask).bbox()
+
+
+def pixel_box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two inclusive pixel boxes ``(x1, y1, x2, y2)``.
+
+    >>> pixel_box_iou(np.array([0, 0, 9, 9]), np.array([5, 0, 14, 9]))
+    0.3333333333333333
+    """
+    w = min(a[2], b[2]) - max(a[0], b[0]) + 1
+    h = min(a[3], b[3]) - max(a[1], b[1]) + 1
+    if w <= 0 or h <= 0:
+        return 0.0
+    inter = w * h
+    area = (a[2] - a[0] + 1) * (a[3] - a[1] + 1) + (b[2] - b[0] + 1) * (b[3] - b[1] + 1)
+    return float(inter / (area - inter))
+
+
+def _fit_score(pose: ObjectPose) -> float | None:
+    """The ``align`` refiner's shape score of ``pose`` on its observation, or None."""
+    info = pose.extras.get("refine")
+    if not pose.ok or not isinstance(info, dict):
+        return None
+    v = info.get("fit_score_after" if info.get("accepted") else "fit_score_before")
+    return float(v) if isinstance(v, (int, float)) and np.isfinite(v) else None
+
+
+def _box_and_centre(frame: RGBDFrame, mask: np.ndarray, max_pixels: int = 2000
+                    ) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(4,)`` the mask's inclusive box and ``(3,)`` the median of its valid depth points
+    (camera, m; None without any)."""
+    ys, xs = np.nonzero(mask)
+    if ys.size == 0:
+        return np.zeros(4), None
+    box = np.array([xs.min(), ys.min(), xs.max(), ys.max()], dtype=np.float64)
+    d = frame.depth[ys, xs]
+    ok = np.isfinite(d) & (d > 0)
+    if not ok.any():
+        return box, None
+    ys, xs, d = ys[ok], xs[ok], d[ok]
+    step = max(1, ys.size // max_pixels)
+    pts = frame.intrinsics.backproject(xs[::step], ys[::step], d[::step])
+    return box, np.median(pts, axis=0)
+
+
+def _projected_box(frame: RGBDFrame, pose: ObjectPose) -> np.ndarray | None:
+    """``(4,)`` the 3D box of ``pose`` projected and clipped to the image, or None when it is
+    (partly) behind the camera or outside the image."""
+    corners = pose.box_corners_cam()
+    if not np.all(corners[:, 2] > 1e-3):
+        return None
+    uv = frame.intrinsics.project(corners)
+    lo = np.maximum(np.floor(uv.min(0)), 0)
+    hi = np.minimum(np.ceil(uv.max(0)), [frame.width - 1, frame.height - 1])
+    if np.any(hi < lo):
+        return None
+    return np.array([lo[0], lo[1], hi[0], hi[1]])
+
+
+def _plane_in_object(plane: SupportPlane | None, pose: ObjectPose) -> SupportPlane | None:
+    """A camera-frame plane in the pose's own metric frame (``p_obj = R^T (p_cam - t)``)."""
+    if plane is None:
+        return None
+    R = pose.rotation
+    return plane.moved(R.T, -R.T @ pose.translation)
+
+
+@dataclass
+class _Job:
+    """A track to estimate in this frame: its mask and where it came from."""
+
+    track: Track
+    mask: np.ndarray
+    detection: int | None
+    score: float
+    plane: SupportPlane | None = None  # the plane its own mask was cut with
+    centre: np.ndarray | None = None  # the median of the mask's depth points (camera, m)
+
+
+class PoseTracker:
+    """Follows the objects of a frame sequence; see the module docstring.
+
+    Args:
+        estimator: the estimator of new objects and re-detections (its segmenter gives the
+            detections when :meth:`update` gets none; its ``align`` refiner's parameters are
+            the tracked objects' refinement's).
+        config: a :class:`TrackerConfig`, a mapping of its fields, or None (defaults).
+        **overrides: fields of :class:`TrackerConfig` that replace the config's.
+
+    Raises:
+        InvalidInputError: ``estimator`` is not a :class:`PoseEstimator`.
+        ConfigError: an unknown or invalid tracker parameter.
+
+    >>> tracker = PoseTracker(PoseEstimator.from_config(), detect_every=5)  # doctest: +SKIP
+    >>> for item in source:                                                # doctest: +SKIP
+    ...     for obj in tracker.update(item.frame):
+    ...         print(obj.track_id, obj.mode, obj.pose.translation)
+    """
+
+    def __init__(self, estimator: PoseEstimator,
+                 config: TrackerConfig | Mapping[str, Any] | None = None, **overrides: Any):
+        if not isinstance(estimator, PoseEstimator):
+            raise InvalidInputError(
+                f"PoseTracker needs a PoseEstimator, got {type(estimator).__name__}")
+        base = TrackerConfig() if config is None else TrackerConfig.from_dict(config)
+        self.config = TrackerConfig.from_dict({**dataclasses.asdict(base), **overrides}) \
+            if overrides else base
+        self.estimator = estimator
+        own = estimator.refiner.config if isinstance(estimator.refiner, AlignRefiner) \
+            else AlignConfig()
+        cfg = self.config
+        #: the refiner of tracked objects: the estimator's ``align`` parameters with the
+        #: tracker's local search
+        self.refiner = AlignRefiner(dataclasses.replace(
+            own, default_width_deg=cfg.search_width_deg,
+            min_width_deg=min(own.min_width_deg, cfg.search_width_deg),
+            full_circle_deg=max(own.full_circle_deg, cfg.search_width_deg + 1.0),
+            n_local=cfg.n_hypotheses, icp_distances=cfg.icp_distances),
+            seed=estimator.config.seed)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every track (a new sequence, or another camera); ids start again at 0."""
+        self.tracks: list[Track] = []
+        #: the number of the last frame :meth:`update` took (0 for the first)
+        self.frame_index = -1
+        self._next_id = 0
+        self._intrinsics = None
+        self._last_detect = -(10**9)
+        #: wall times (ms) of the last :meth:`update`: ``segment``, ``track`` (association,
+        #: own masks and the refinement of tracked objects), ``estimate`` (the full estimator
+        #: on new and re-detected objects), ``total``
+        self.timings_ms: dict[str, float] = {}
+
+    # -- the frame loop ---------------------------------------------------------------------
+
+    def update(self, frame: RGBDFrame, detections: Sequence[Detection] | None = None
+               ) -> list[TrackedObject]:
+        """Track the objects into ``frame``.
+
+        Args:
+            frame: the next frame of the sequence.
+            detections: this frame's detections (categories optional: the estimator's
+                classifier labels new ones); None runs the estimator's segmenter every
+                ``detect_every`` frames and follows tracked objects by their own masks
+                between.
+
+        Returns:
+            The objects found in this frame, by track id, then the detections that started
+            no track (``track_id`` None, pose not ok).
+
+        Raises:
+            InvalidInputError: ``frame`` is not an RGBDFrame, a detection is malformed, or no
+                detections were given and the estimator has no segmenter.
+            TrackingError: the frame's camera is not the one the tracks were made in.
+        """
+        t_start = time.perf_counter()
+        dets = self._check(frame, detections)
+        self.frame_index += 1
+        cfg = self.config
+        timings = {"segment": 0.0, "track": 0.0, "estimate": 0.0}
+        live = list(self.tracks)
+        hyps = {tr.id: self._hypothesis(tr) for tr in live}
+
+        if dets is None and (not live or any(tr.missed for tr in live)
+                             or self.frame_index - self._last_detect >= cfg.detect_every):
+            t = time.perf_counter()
+            dets = list(self.estimator.segmenter.segment(frame))  # type: ignore[union-attr]
+            timings["segment"] = 1e3 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        jobs: list[_Job] = []
+        new: list[int] = []
+        if dets is not None:
+            self._last_detect = self.frame_index
+            matched, new, centres = self._associate(frame, live, hyps, dets)
+            for tr in live:
+                if tr.id in matched:
+                    k = matched[tr.id]
+                    jobs.append(_Job(tr, dets[k].mask, k, dets[k].score, centre=centres[k]))
+                else:
+                    tr.missed += 1
+        else:
+            followed = [tr for tr in live if tr.missed == 0]
+            own = self._own_masks(frame, followed, hyps)
+            for tr in followed:
+                if tr.id in own:
+                    mask, plane, centre = own[tr.id]
+                    jobs.append(_Job(tr, mask, None, 1.0, plane, centre))
+                else:
+                    tr.missed += 1
+        for job in jobs:  # the hypothesis moves as the observed points moved
+            tr = job.track
+            if job.centre is not None and tr.last_frame == self.frame_index - 1:
+                hyp = hyps[tr.id]
+                shift = job.centre - (tr.points_centre + hyp.translation - tr.pose.translation)
+                hyps[tr.id] = hyp.replace(translation=hyp.translation + shift)
+
+        results: list[TrackedObject] = []
+        tracked = [j for j in jobs if j.track.last_frame == self.frame_index - 1]
+        # (job, its tracked pose where its score dropped, None where it was lost)
+        redetect: list[tuple[_Job, ObjectPose | None]] = [
+            (j, None) for j in jobs if j.track.last_frame != self.frame_index - 1]
+        if tracked:
+            for job, pose, centre in zip(tracked, *self._refine_tracked(frame, tracked, hyps)):
+                fit, ref = _fit_score(pose), job.track.reference_score
+                if fit is None or fit < cfg.min_score or (
+                        ref is not None and fit < ref - cfg.max_score_drop):
+                    redetect.append((job, pose if pose.ok else None))
+                else:
+                    results.append(self._accept(job, pose, "tracked", frame, hyps, centre))
+        timings["track"] = 1e3 * (time.perf_counter() - t)
+
+        t = time.perf_counter()
+        if redetect:
+            poses = self.estimator.predict(frame, [Detection(j.mask, j.track.category, j.score)
+                                                   for j, _ in redetect])
+            for (job, tracked_pose), pose in zip(redetect, poses):
+                mode = "redetected"
+                if tracked_pose is not None:  # the better of the two on this observation
+                    a, b = _fit_score(pose), _fit_score(tracked_pose)
+                    if b is not None and (not pose.ok or a is None or b > a):
+                        pose, mode = tracked_pose, "tracked"
+                if pose.ok:
+                    results.append(self._accept(job, pose, mode, frame, hyps, None))
+                else:
+                    job.track.missed += 1
+        if new:
+            assert dets is not None
+            poses = self.estimator.predict(frame, [dets[k] for k in new])
+            for k, pose in zip(new, poses):
+                if pose.ok:
+                    tr = self._start(pose, dets[k].mask, frame)
+                    results.append(self._output(tr, pose, dets[k].mask, k, dets[k].score,
+                                                "new"))
+                else:
+                    results.append(TrackedObject(None, pose, dets[k].mask, k, "untracked",
+                                                 dets[k].score))
+        timings["estimate"] = 1e3 * (time.perf_counter() - t)
+        self.tracks = [tr for tr in self.tracks if tr.missed < cfg.max_missed]
+        results.sort(key=lambda r: (r.track_id is None, r.track_id or 0, r.detection or 0))
+        timings["total"] = 1e3 * (time.perf_counter() - t_start)
+        self.timings_ms = timings
+        return results
+
+    # -- steps ------------------------------------------------------------------------------
+
+
+    def _check(self, frame: Any, detections: Sequence[Detection] | None
+               ) -> list[Detection] | None:
+        if not isinstance(frame, RGBDFrame):
+            raise InvalidInputError(f"frame must be an RGBDFrame, got {type(frame).__name__}")
+        if self._intrinsics is not None and frame.intrinsics != self._intrinsics:
+            raise TrackingError(
+                f"the frame's camera {frame.intrinsics} is not the one the tracks were made "
+                f"in ({self._intrinsics}); call tracker.reset() when the camera changes")
+        dets = None
+        if detections is None:
+            if self.estimator.segmenter is None:
+                raise InvalidInputError(
+                    "update() got no detections and the estimator has no segmenter; pass "
+                    "detections or build the estimator with `segmenter: tabletop`")
+        else:
+            if isinstance(detections, Detection):
+                raise InvalidInputError("detections must be a list of Detection, got one "
+                                        "Detection: pass [detection]")
+            dets = list(detections)
+            for i, det in enumerate(dets):
+                if not isinstance(det, Detection):
+                    raise InvalidInputError(
+                        f"detections[{i}] must be a Detection, got {type(det).__name__}")
+                if det.mask.shape != frame.depth.shape:
+                    raise InvalidInputError(f"detections[{i}].mask is {det.mask.shape} but "
+                                            f"the frame is {frame.depth.shape}")
+        self._intrinsics = frame.intrinsics
+        return dets
+
+    def _hypothesis(self, tr: Track) -> ObjectPose:
+        """The track's predicted pose in the new frame (constant velocity or static)."""
+        R, t = tr.pose.rotation, tr.pose.translation
+        if self.config.motion == "constant_velocity" and tr.previous is not None:
+            dR = R @ tr.previous.rotation.T
+            dt = t - dR @ tr.previous.translation
+            R, t = dR @ R, dR @ t + dt
+        size = np.mean(tr.sizes, axis=0) if self.config.size == "track" else tr.pose.size
+        extras: dict[str, Any] = {}
+        if tr.model_points is not None:
+            extras["model_points"] = tr.model_points
+        return ObjectPose(tr.category, R, t, size, tr.pose.score, extras=extras)
+
+    def _associate(self, frame: RGBDFrame, live: list[Track], hyps: dict[int, ObjectPose],
+                   detections: list[Detection]
+                   ) -> tuple[dict[int, int], list[int], list[np.ndarray | None]]:
+        """``({track id: detection index}, unmatched detection indices, each detection's
+        observed centre)``."""
+        cfg = self.config
+        found = [_box_and_centre(frame, d.mask) if d.box is None else
+                 (d.box, _box_and_centre(frame, d.mask)[1]) for d in detections]
+        big = 1e6
+        cost = np.full((len(live), len(detections)), big)
+        for i, tr in enumerate(live):
+            hyp = hyps[tr.id]
+            hbox = _projected_box(frame, hyp)
+            if hbox is None:
+                continue
+            # the observed surface is the object's front: compare observed centres, the
+            # track's moved as its hypothesis moved
+            centre = tr.points_centre + (hyp.translation - tr.pose.translation)
+            gate = max(cfg.min_centre_distance_m, cfg.max_centre_distance * hyp.scale)
+            for k, det in enumerate(detections):
+                box, dcentre = found[k]
+                if dcentre is None or (det.category is not None and det.category != tr.category):
+                    continue
+                iou = pixel_box_iou(hbox, box)
+                dist = float(np.linalg.norm(dcentre - centre))
+                if iou >= cfg.min_iou and dist <= gate:
+                    cost[i, k] = (1.0 - iou) + dist / gate
+        matched: dict[int, int] = {}
+        if live and detections:
+            rows, cols = linear_sum_assignment(cost)
+            matched = {live[i].id: int(k) for i, k in zip(rows, cols) if cost[i, k] < big}
+        taken = set(matched.values())
+        return (matched, [k for k in range(len(detections)) if k not in taken],
+                [c for _, c in found])
+
+    def _own_masks(self, frame: RGBDFrame, tracks: list[Track], hyps: dict[int, ObjectPose]
+                   ) -> dict[int, tuple[np.ndarray, SupportPlane | None, np.ndarray]]:
+        """``{track id: (mask, table plane, observed centre)}`` for the tracks whose grown
+        hypothesis box holds enough depth pixels above the table (module docstring, step 2)."""
+        cfg = self.config
+        best = np.full((frame.height, frame.width), np.inf)
+        owner = np.full((frame.height, frame.width), -1, dtype=np.int64)
+        windows: dict[int, tuple[int, int, int, int]] = {}
+        for i, tr in enumerate(tracks):
+            hyp = hyps[tr.id]
+            grown = hyp.size * (1 + 2 * cfg.box_margin) + 2 * cfg.box_margin_m
+            box = _projected_box(frame, hyp.replace(size=grown))
+            if box is None:
+                continue
+            x0, y0, x1, y1 = (int(v) for v in box)
+            windows[i] = (x0, y0, x1 + 1, y1 + 1)
+            vs, us = np.nonzero(frame.valid_depth[y0:y1 + 1, x0:x1 + 1])
+            vs, us = vs + y0, us + x0
+            pts = frame.intrinsics.backproject(us, vs, frame.depth[vs, us])
+            local = np.abs((pts - hyp.translation) @ hyp.rotation)  # m, canonical axes
+            inside = np.all(local <= grown / 2, axis=1)
+            norm = (local / np.maximum(hyp.size / 2, 1e-4)).max(1)  # 1 on the box's faces
+            sel = inside & (norm < best[vs, us])
+            best[vs[sel], us[sel]] = norm[sel]
+            owner[vs[sel], us[sel]] = i
+        out: dict[int, tuple[np.ndarray, SupportPlane | None, np.ndarray]] = {}
+        min_points = self.estimator.config.min_points
+        seed = self.estimator.config.seed
+        for i, win in windows.items():
+            tr = tracks[i]
+            x0, y0, x1, y1 = win
+            mask = np.zeros((frame.height, frame.width), dtype=bool)
+            mask[y0:y1, x0:x1] = owner[y0:y1, x0:x1] == i
+            vs, us = np.nonzero(mask)
+            if vs.size < min_points:
+                continue
+            pts = frame.intrinsics.backproject(us, vs, frame.depth[vs, us])
+            plane = None
+            if tr.plane is not None:
+                hyp = hyps[tr.id]
+                plane = refit_support_plane(frame, mask, pts,
+                                            tr.plane.moved(hyp.rotation, hyp.translation),
+                                            seed=seed)
+            if plane is None:
+                plane = estimate_support_plane(frame, mask, pts, seed=seed)
+            if plane is not None:
+                low = plane.height(pts) < cfg.min_height_m
+                mask[vs[low], us[low]] = False
+                pts = pts[~low]
+                if len(pts) < min_points:
+                    continue
+            out[tr.id] = (mask, plane, np.median(pts, axis=0))
+        return out
+
+    def _refine_tracked(self, frame: RGBDFrame, jobs: list[_Job], hyps: dict[int, ObjectPose]
+                        ) -> tuple[list[ObjectPose], list[np.ndarray | None]]:
+        """The hypotheses of ``jobs`` refined on their masks (not-ok poses where the mask has
+        too few points), and the median of each one's observed points."""
+        est = self.estimator
+        poses: list[ObjectPose] = []
+        centres: list[np.ndarray | None] = []
+        batch_items: list[int] = []
+        dets, obs = [], []
+        for j, job in enumerate(jobs):
+            det = Detection(job.mask, job.track.category, job.score)
+            o = est._observe(frame, det)
+            poses.append(ObjectPose.failure(job.track.category, PoseStatus.TOO_FEW_POINTS,
+                                            "too few depth points in the track's mask"))
+            centres.append(None if o is None else np.median(o.points, axis=0))
+            if o is not None:
+                batch_items.append(j)
+                dets.append(det)
+                obs.append(o)
+        if not batch_items:
+            return poses, centres
+        cats = [jobs[j].track.category for j in batch_items]
+        batch = ObservationBatch(frame, dets, obs, cats, [est.priors[c] for c in cats])
+        planes = []
+        for j in batch_items:
+            job, hyp = jobs[j], hyps[jobs[j].track.id]
+            carried = job.track.plane.moved(hyp.rotation, hyp.translation) \
+                if job.track.plane is not None else None
+            planes.append(job.plane or carried)
+        inputs = [hyps[jobs[j].track.id] for j in batch_items]
+        try:
+            refined = self.refiner.refine(batch, [p.copy() for p in inputs], planes)
+        except Exception as e:  # the align refiner keeps its input itself; belt and braces
+            refined = [p.replace(extras={**p.extras, "refine_error": f"{type(e).__name__}: {e}"})
+                       for p in inputs]
+        for n, j in enumerate(batch_items):
+            pose = refined[n]
+            if not isinstance(pose, ObjectPose) or _pose_problem(pose) is not None:
+                pose = inputs[n].replace(extras={**inputs[n].extras,
+                                                 "refine_error": "invalid refined pose"})
+            poses[j] = _plausible(pose, batch.priors[n])
+        return poses, centres
+
+    def _accept(self, job: _Job, pose: ObjectPose, mode: str, frame: RGBDFrame,
+                hyps: dict[int, ObjectPose], centre: np.ndarray | None) -> TrackedObject:
+        """Update the job's track with its pose of this frame and return it as a result."""
+        cfg, tr = self.config, job.track
+        fit = _fit_score(pose)
+        if fit is not None:
+            tr.reference_score = fit if tr.reference_score is None or mode != "tracked" else (
+                cfg.score_momentum * tr.reference_score + (1 - cfg.score_momentum) * fit)
+        hyp = hyps[tr.id]
+        if mode == "tracked":
+            tr.sizes.append(pose.size.copy())
+            size = np.mean(tr.sizes, axis=0) if cfg.size == "track" else pose.size
+        else:  # a full estimate: the size and the reconstruction start again from it
+            tr.sizes = [pose.size.copy()]
+            size = pose.size
+            mp = pose.extras.get("model_points")
+            tr.model_points = None if mp is None else np.asarray(mp)
+        R, t = pose.rotation, pose.translation
+        if mode == "tracked" and cfg.smoothing > 0:
+            a = cfg.smoothing
+            R = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([R, hyp.rotation])))(
+                [a]).as_matrix()[0]
+            t = (1 - a) * t + a * hyp.translation
+        pose = pose.replace(rotation=R, translation=t, size=size)
+        consecutive = tr.last_frame == self.frame_index - 1
+        tr.previous = tr.pose if consecutive and mode == "tracked" else None
+        tr.pose = pose
+        tr.plane = _plane_in_object(pose.extras.get("support_plane"), pose) or tr.plane
+        if centre is None:
+            centre = _box_and_centre(frame, job.mask)[1]
+        if centre is not None:
+            tr.points_centre = centre
+        tr.last_frame = self.frame_index
+        tr.missed = 0
+        return self._output(tr, pose, job.mask, job.detection, job.score, mode)
+
+    def _start(self, pose: ObjectPose, mask: np.ndarray, frame: RGBDFrame) -> Track:
+        centre = _box_and_centre(frame, mask)[1]
+        mp = pose.extras.get("model_points")
+        tr = Track(self._next_id, pose.category, pose, None,
+                   pose.translation.copy() if centre is None else centre,
+                   _plane_in_object(pose.extras.get("support_plane"), pose), _fit_score(pose),
+                   [pose.size.copy()], None if mp is None else np.asarray(mp),
+                   self.frame_index, self.frame_index)
+        self._next_id += 1
+        self.tracks.append(tr)
+        return tr
+
+    def _output(self, tr: Track, pose: ObjectPose, mask: np.ndarray, k: int | None,
+                score: float, mode: str) -> TrackedObject:
+        info = {"id": tr.id, "mode": mode, "age": self.frame_index - tr.start_frame,
+                "fit_score": _fit_score(pose)}
+        pose = pose.replace(extras={**pose.extras, "track": info})
+        return TrackedObject(tr.id, pose, mask, k, mode, float(score))

@@ -1,0 +1,69 @@
+"""The table plane refitted from a prediction agrees with the RANSAC search and is refused
+when the prediction is far off; a plane moved with its points keeps their heights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from priorpose import CameraIntrinsics
+from priorpose.refine.support_plane import (
+    SupportPlane,
+    estimate_support_plane,
+    refit_support_plane,
+)
+from priorpose.synth import DepthNoise, render_scene, sample_scene
+
+CAM = CameraIntrinsics(288.75, 288.75, 159.5, 119.5, 320, 240)
+
+
+@pytest.fixture(scope="module")
+def view():
+    r = render_scene(sample_scene(3, CAM, split="test", n_objects=3, n_distractors=0),
+                     DepthNoise(), nthreads=1)
+    obj = max((o for o in r.objects if not o.is_distractor), key=lambda o: o.n_pixels)
+    mask = r.instance_mask == obj.instance_id
+    v, u = np.nonzero(mask & r.frame.valid_depth)
+    pts = CAM.backproject(u, v, r.frame.depth[v, u])
+    # the true table: world z = 0 in this camera
+    T_cw = r.scene.T_cam_from_world
+    normal = T_cw[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    true = SupportPlane(normal, float(-normal @ T_cw[:3, 3]), 1.0)
+    return r.frame, mask, pts, true
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip(abs(a @ b), -1.0, 1.0))))
+
+
+def test_refit_from_a_nearby_prediction_finds_the_table(view):
+    frame, mask, pts, true = view
+    searched = estimate_support_plane(frame, mask, pts)
+    assert searched is not None and _angle_deg(searched.normal, true.normal) < 1.0
+    off = Rotation.from_rotvec([0.0, 0.0, np.radians(2.0)]).as_matrix()
+    predicted = true.moved(off, np.array([0.0, 0.0, 0.004]))  # 2 deg and 4 mm off
+    refit = refit_support_plane(frame, mask, pts, predicted)
+    assert refit is not None
+    assert _angle_deg(refit.normal, true.normal) < 1.0
+    assert refit.normal @ true.normal > 0  # oriented towards the camera, as the search's
+    centre = np.median(pts, axis=0)
+    assert abs(refit.height(centre[None])[0] - true.height(centre[None])[0]) < 0.003
+
+
+def test_refit_refuses_a_far_prediction(view):
+    frame, mask, pts, true = view
+    tilted = Rotation.from_rotvec([np.radians(25.0), 0.0, 0.0]).as_matrix()
+    assert refit_support_plane(frame, mask, pts, true.moved(tilted, np.zeros(3))) is None
+    lifted = SupportPlane(true.normal, true.offset - 0.05, 1.0)  # 5 cm above the table
+    assert refit_support_plane(frame, mask, pts, lifted) is None
+
+
+def test_a_moved_plane_keeps_the_heights_of_moved_points():
+    rng = np.random.default_rng(0)
+    plane = SupportPlane(np.array([0.0, 0.6, 0.8]), 0.3, 1.0)
+    R = Rotation.random(random_state=1).as_matrix()
+    t = rng.normal(size=3)
+    p = rng.normal(size=(10, 3))
+    np.testing.assert_allclose(plane.moved(R, t).height(p @ R.T + t), plane.height(p),
+                               atol=1e-12)

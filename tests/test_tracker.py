@@ -1,0 +1,261 @@
+"""``PoseTracker`` on a short rendered sequence (a camera circling a table): track ids stay
+stable, poses follow the ground truth, an object that is lost or whose hypothesis goes wrong
+is re-detected, the segmenter-free frames follow objects by their own masks; typed errors;
+``predict --frames --track``; the tracking benchmark's metrics."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from priorpose import CameraIntrinsics, Detection, PoseEstimator, PoseTracker, TrackerConfig
+from priorpose.errors import ConfigError, InvalidInputError, TrackingError
+from priorpose.eval.pose_errors import is_y_symmetric
+from priorpose.eval.tracking import ObjectFrame, _summarise, compare_tracking
+from priorpose.geometry import geodesic_angle_deg, y_axis_angle_deg
+from priorpose.synth import DepthNoise, orbit_camera_path, render_sequence, sample_scene
+
+# a 320x240 CAMERA25-like camera: 4x cheaper, the objects still 2500-18000 pixels
+CAM = CameraIntrinsics(288.75, 288.75, 159.5, 119.5, 320, 240)
+N_FRAMES = 6
+
+
+@pytest.fixture(scope="module")
+def frames():
+    # a bottle, a camera and a bowl; the camera turns 2 deg per frame about the table
+    scene = sample_scene(8, CAM, split="test", n_objects=3, n_distractors=0)
+    return render_sequence(scene, orbit_camera_path(scene, N_FRAMES, step_deg=2.0),
+                           DepthNoise(), nthreads=1)
+
+
+@pytest.fixture(scope="module")
+def estimator():
+    return PoseEstimator.from_config("default")
+
+
+def _gt_dets(rendered):
+    """Ground-truth detections with categories, and the object id of each."""
+    objs = [o for o in rendered.objects if not o.is_distractor and o.n_pixels >= 150]
+    return ([Detection(rendered.instance_mask == o.instance_id, o.category) for o in objs],
+            [o.instance_id for o in objs])
+
+
+def _errors(rendered, oid: int, pose) -> tuple[float, float]:
+    g = rendered.objects[oid - 1]
+    sym = is_y_symmetric(g.category, int(g.handle_visible))
+    rot = (y_axis_angle_deg if sym else geodesic_angle_deg)(g.rotation, pose.rotation)
+    return rot, 100 * float(np.linalg.norm(pose.translation - g.translation))
+
+
+def _owner(rendered, mask) -> int:
+    """The object id covering most of ``mask``."""
+    return int(np.argmax(np.bincount(rendered.instance_mask[mask], minlength=256)))
+
+
+def test_track_ids_are_stable_and_poses_follow_the_ground_truth(frames, estimator):
+    tracker = PoseTracker(estimator)
+    ids: dict[int, set[int]] = {}
+    first: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    modes = []
+    for f, rendered in enumerate(frames):
+        dets, oids = _gt_dets(rendered)
+        out = tracker.update(rendered.frame, dets)
+        assert len(out) == len(dets) == 3
+        for obj in out:
+            oid = oids[obj.detection]
+            ids.setdefault(oid, set()).add(obj.track_id)
+            assert obj.pose.extras["track"]["id"] == obj.track_id
+            rot, trans = _errors(rendered, oid, obj.pose)
+            assert rot < 8.0 and trans < 2.0, (f, oid, obj.mode, rot, trans)
+            g = rendered.objects[oid - 1]
+            if f == 0:
+                assert obj.mode == "new"
+                first[oid] = (obj.pose.translation, g.translation)
+            else:
+                modes.append(obj.mode)
+            if f == N_FRAMES - 1:  # the estimate moved as the object moved in the camera
+                (t0, g0), t1, g1 = first[oid], obj.pose.translation, g.translation
+                assert np.linalg.norm((t1 - t0) - (g1 - g0)) < 0.015
+    assert all(len(s) == 1 for s in ids.values())  # one track per object ...
+    assert len(set.union(*ids.values())) == 3      # ... and one object per track
+    assert set.union(*ids.values()) == {0, 1, 2}
+    # the network was skipped on (nearly) every frame after the first
+    assert all(m in ("tracked", "redetected") for m in modes)
+    assert modes.count("tracked") >= 0.8 * len(modes)
+    assert set(tracker.timings_ms) == {"segment", "track", "estimate", "total"}
+
+
+@pytest.mark.parametrize("max_missed", [3, 1])
+def test_a_lost_object_is_redetected_under_its_id_or_dropped(frames, estimator, max_missed):
+    tracker = PoseTracker(estimator, max_missed=max_missed)
+    lost_oid = 2  # the camera
+    track_of = {}
+    for f, rendered in enumerate(frames[:5]):
+        dets, oids = _gt_dets(rendered)
+        if f in (2, 3):  # hidden for two frames
+            keep = [k for k, o in enumerate(oids) if o != lost_oid]
+            dets, oids = [dets[k] for k in keep], [oids[k] for k in keep]
+        out = tracker.update(rendered.frame, dets)
+        by_oid = {oids[o.detection]: o for o in out}
+        if f < 2:
+            track_of[f] = by_oid[lost_oid].track_id
+        elif f in (2, 3):
+            assert lost_oid not in by_oid
+            alive = [tr.id for tr in tracker.tracks]
+            assert (track_of[0] in alive) == (max_missed > f - 1)
+        else:
+            back = by_oid[lost_oid]
+            rot, trans = _errors(rendered, lost_oid, back.pose)
+            assert rot < 8.0 and trans < 2.0
+            if max_missed == 3:  # found again: the full estimator, under its old id
+                assert back.mode == "redetected" and back.track_id == track_of[0]
+            else:  # dropped after one miss: a new track with a new id
+                assert back.mode == "new" and back.track_id == 3
+    assert track_of[0] == track_of[1]
+
+
+def test_a_wrong_hypothesis_drops_the_score_and_is_redetected(frames, estimator):
+    tracker = PoseTracker(estimator)
+    for rendered in frames[:2]:
+        dets, oids = _gt_dets(rendered)
+        tracker.update(rendered.frame, dets)
+    camera = next(tr for tr in tracker.tracks if tr.category == "camera")
+    # simulate a track gone wrong: its pose turned by 120 deg about its up axis
+    turn = Rotation.from_rotvec(camera.pose.rotation[:, 1] * np.radians(120)).as_matrix()
+    camera.pose = camera.pose.replace(rotation=turn @ camera.pose.rotation)
+    camera.previous = None
+    dets, oids = _gt_dets(frames[2])
+    out = tracker.update(frames[2].frame, dets)
+    obj = next(o for o in out if o.track_id == camera.id)
+    assert obj.mode == "redetected"
+    rot, trans = _errors(frames[2], oids[obj.detection], obj.pose)
+    assert rot < 8.0 and trans < 2.0
+    assert all(o.mode == "tracked" for o in out if o.track_id != camera.id)
+
+
+def test_without_detections_objects_follow_their_own_masks(frames, estimator):
+    tracker = PoseTracker(estimator, detect_every=3)
+    track_of: dict[int, set[int]] = {}
+    for f, rendered in enumerate(frames):
+        out = tracker.update(rendered.frame)
+        segmented = tracker.timings_ms["segment"] > 0
+        assert segmented == (f % 3 == 0)
+        found = {}
+        for obj in out:
+            assert obj.track_id is not None
+            assert (obj.detection is None) == (not segmented)
+            oid = _owner(rendered, obj.mask)
+            assert oid not in found  # one track per object
+            found[oid] = obj
+            track_of.setdefault(oid, set()).add(obj.track_id)
+            if not segmented:
+                assert obj.mode == "tracked"
+                # the own mask is the object: most of it lies on the object
+                assert (rendered.instance_mask[obj.mask] == oid).mean() > 0.9
+            rot, trans = _errors(rendered, oid, obj.pose)
+            assert trans < 3.0, (f, oid, trans)
+        assert set(found) == {1, 2, 3}
+    assert all(len(s) == 1 for s in track_of.values())
+
+
+def test_bad_input_and_config_raise_typed_errors(frames, estimator):
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['detect_evry'\].*detect_every"):
+        PoseTracker(estimator, {"detect_evry": 2})
+    with pytest.raises(ConfigError, match="detect_every must be an integer >= 1"):
+        TrackerConfig(detect_every=0)
+    with pytest.raises(ConfigError, match=r"motion 'kalman' is not valid. Valid: \["):
+        PoseTracker(estimator, motion="kalman")
+    with pytest.raises(ConfigError, match="smoothing must be in"):
+        TrackerConfig(smoothing=1.0)
+    with pytest.raises(InvalidInputError, match="needs a PoseEstimator"):
+        PoseTracker("default")  # type: ignore[arg-type]
+    tracker = PoseTracker(estimator)
+    with pytest.raises(InvalidInputError, match="frame must be an RGBDFrame"):
+        tracker.update(np.zeros((240, 320)))  # type: ignore[arg-type]
+    frame = frames[0].frame
+    with pytest.raises(InvalidInputError, match=r"detections\[0\].mask is \(10, 10\)"):
+        tracker.update(frame, [Detection(np.ones((10, 10), bool), "mug")])
+    with pytest.raises(InvalidInputError, match="one Detection"):
+        tracker.update(frame, Detection(frames[0].instance_mask == 1, "mug"))  # type: ignore
+    tracker.update(frame, [])
+    other = type(frame)(frame.color, frame.depth, CameraIntrinsics(300.0, 300.0, 159.5, 119.5,
+                                                                  320, 240))
+    with pytest.raises(TrackingError, match=r"reset\(\)"):
+        tracker.update(other, [])
+    tracker.reset()
+    assert tracker.update(other, []) == []
+    no_seg = PoseEstimator(estimator.config, estimator.backend, estimator.priors,
+                           refiner=estimator.refiner)
+    with pytest.raises(InvalidInputError, match="no segmenter"):
+        PoseTracker(no_seg).update(frame)
+
+
+def test_predict_frames_track_writes_track_ids(frames, tmp_path, capsys):
+    from priorpose.cli import main
+    from priorpose.data.nocs_format import write_frame
+
+    seq = tmp_path / "seq"
+    for f, rendered in enumerate(frames[:3]):
+        write_frame(seq, f"{f:04d}", rendered)
+    out = tmp_path / "out"
+    rc = main(["predict", "--frames", str(seq), "--track", "--detect-every", "2",
+               "--out", str(out)])
+    assert rc == 0
+    recs = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    assert [r["frame"] for r in recs] == [0, 1, 2]
+    assert recs[0]["tracker"]["detect_every"] == 2
+    ids = [sorted(o["track_id"] for o in r["objects"] if o["track_id"] is not None)
+           for r in recs]
+    assert ids[0] == ids[1] == ids[2] and len(ids[0]) == 3
+    assert [o["track_mode"] for o in recs[0]["objects"]] == ["new"] * 3
+    assert all(o["detection"] is None and o["track_mode"] == "tracked"
+               for o in recs[1]["objects"])  # no segmentation on frame 1
+    assert recs[1]["timings_ms"]["segment"] == 0.0 and recs[2]["timings_ms"]["segment"] > 0
+    assert all(o["extras"]["track"]["id"] == o["track_id"] for r in recs for o in r["objects"])
+    assert "tracks 0,1,2" in capsys.readouterr().out
+    assert main(["predict", "--color", "c.png", "--depth", "d.png", "--track"]) == 1
+    assert "--track and --detect-every follow the objects of a sequence" in \
+        capsys.readouterr().err
+
+
+def test_compare_tracking_runs_both_methods_on_the_same_frames(frames, estimator):
+    res = compare_tracking(estimator, [frames[:3]], masks="gt", min_pixels=150, warmup=False)
+    for m in ("independent", "tracking"):
+        s = res["summary"][m]
+        assert s["object_frames"] == 9 and s["coverage"] == 1.0 and s["compared"] == 9
+        assert s["translation_cm"] < 2.0 and s["ms_per_frame"] > 0
+    assert res["summary"]["tracking"]["track_ids"] == 3
+    assert res["summary"]["tracking"]["new"] == 3 and res["summary"]["tracking"]["tracked"] >= 5
+
+
+def _record(method, f, R, t, R_gt, t_gt, symmetric=False):
+    return ObjectFrame(method, 0, f, 1, "camera", symmetric, R_gt, t_gt, R, t)
+
+
+def test_jitter_is_the_change_of_the_error_not_of_the_pose():
+    """A pose with a constant offset from a moving ground truth has zero jitter; one whose
+    error flips between +a and -a has jitter 2a; errors are measured where both have poses."""
+    recs, a = [], 3.0
+    off = Rotation.from_rotvec([0, np.radians(5), 0]).as_matrix()
+    for f in range(4):
+        R_gt = Rotation.from_rotvec([0, 0, np.radians(4 * f)]).as_matrix()
+        t_gt = np.array([0.01 * f, 0, 0.6])
+        recs.append(_record("independent", f, off @ R_gt, t_gt + [0, 0.01, 0], R_gt, t_gt))
+        flip = Rotation.from_rotvec([np.radians(a * (-1) ** f), 0, 0]).as_matrix()
+        recs.append(_record("tracking", f, flip @ R_gt, t_gt + [0.002 * (-1) ** f, 0, 0],
+                            R_gt, t_gt))
+    times = {"independent": [(0, f, 10.0) for f in range(4)],
+             "tracking": [(0, f, 4.0 if f else 10.0) for f in range(4)]}
+    s = _summarise(recs, times)
+    assert s["independent"]["jitter_rotation_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert s["independent"]["jitter_translation_cm"] == pytest.approx(0.0, abs=1e-9)
+    assert s["independent"]["rotation_deg"] == pytest.approx(5.0)
+    assert s["independent"]["translation_cm"] == pytest.approx(1.0)
+    assert s["tracking"]["jitter_rotation_deg"] == pytest.approx(2 * a)
+    assert s["tracking"]["jitter_translation_cm"] == pytest.approx(0.4)
+    assert s["tracking"]["ms_per_frame"] == pytest.approx(5.5)
+    assert s["tracking"]["ms_per_frame_after_first"] == pytest.approx(4.0)
+    assert s["tracking"]["5deg2cm"] == 1.0 and s["independent"]["5deg2cm"] == 1.0
