@@ -59,9 +59,10 @@ def test_folder_stream_writes_a_record_per_frame_and_survives_a_bad_frame(scenes
         assert rec["intrinsics"] == {"fx": 288.75, "fy": 288.75, "cx": 159.5, "cy": 119.5,
                                      "width": 320, "height": 240}
         assert rec["files"][0].endswith("_color.png") and rec["files"][1].endswith("_depth.png")
-        m = rec["model"]
-        assert m["name"] == "priorpose-cpu-small" and m["backend"] == "priorpose"
-        assert len(m["checkpoint_sha256"]) == 64 and m["priorpose_version"]
+        m = rec["estimator"]
+        assert m["model"]["name"] == "priorpose-cpu-small"
+        assert m["backend"]["name"] == "priorpose"
+        assert len(m["model"]["sha256"]) == 64 and m["priorpose_version"]
         assert [o["detection"] for o in rec["objects"]] == list(range(len(rec["objects"])))
         for o in rec["objects"]:
             x1, y1, x2, y2 = o["box_xyxy"]

@@ -12,7 +12,7 @@ Record of one frame (keys in this order)::
     ok               false when the frame failed as a whole (then "error" says why)
     error            null, or {"type": exception class, "message": ...}
     intrinsics       {fx, fy, cx, cy, width, height} of the frame's camera (px)
-    model            :func:`model_identity` of the estimator
+    estimator        :meth:`PoseEstimator.describe` (the record of ``poses.json``)
     tracker          null, or the tracker's settings (:class:`TrackerConfig` fields)
     objects          one per detection, in detection order: detection (its index in the
                      frame), mask_pixels, box_xyxy (px, inclusive), detection_score, then
@@ -34,7 +34,6 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from dataclasses import asdict
-from pathlib import Path
 from typing import Any
 
 from priorpose.core.detection import Detection
@@ -42,60 +41,7 @@ from priorpose.estimator.estimator import PoseEstimator
 from priorpose.estimator.tracker import PoseTracker, TrackedObject
 from priorpose.sources.base import FrameSource, TimedFrame
 
-__all__ = ["model_identity", "predict_frames"]
-
-
-def _weights_file(path: Path) -> Path | None:
-    """The weights file a checkpoint path names (a file, a checkpoint or a run folder)."""
-    from priorpose.train.checkpoint import WEIGHTS, find_last_checkpoint
-
-    if path.is_file():
-        return path
-    if (path / WEIGHTS).is_file():
-        return path / WEIGHTS
-    last = find_last_checkpoint(path) if path.is_dir() else None
-    return None if last is None else last / WEIGHTS
-
-
-def model_identity(estimator: PoseEstimator) -> dict[str, Any]:
-    """What produced the poses: ``{"name", "backend", "config", "checkpoint",
-    "checkpoint_sha256", "refiner", "segmenter", "classifier", "priorpose_version"}``.
-
-    ``name`` is the checkpoint's file stem (its run folder's name for a generic
-    ``model.safetensors``), or the backend's name when there is no checkpoint (training-free
-    backends); ``checkpoint_sha256`` (the version of the weights) is read from the file's
-    ``.sha256`` sidecar, or computed.
-    """
-    from priorpose import __version__
-
-    cfg = estimator.config
-    weights = _weights_file(Path(cfg.checkpoint).resolve()) if cfg.checkpoint else None
-    sha = None
-    name = cfg.backend.name
-    if weights is not None:
-        side = weights.with_name(weights.name + ".sha256")
-        if side.is_file():
-            sha = side.read_text().split()[0]
-        else:
-            from priorpose.train.checkpoint import sha256_file
-
-            sha = sha256_file(weights)
-        name = weights.stem
-        if name == "model":  # RUN/checkpoints/step_N/model.safetensors or RUN/model.safetensors
-            run = weights.parent.parent.parent if weights.parent.name.startswith("step_") \
-                else weights.parent
-            name = run.name
-    return {
-        "name": name,
-        "backend": cfg.backend.name,
-        "config": cfg.source or None,
-        "checkpoint": str(weights) if weights is not None else cfg.checkpoint,
-        "checkpoint_sha256": sha,
-        "refiner": cfg.refine.name if cfg.refine is not None else None,
-        "segmenter": cfg.segmenter.name if cfg.segmenter is not None else None,
-        "classifier": cfg.classifier.name if cfg.classifier is not None else None,
-        "priorpose_version": __version__,
-    }
+__all__ = ["predict_frames"]
 
 
 def _object(k: int, det: Detection, pose: Any) -> dict[str, Any]:
@@ -129,7 +75,7 @@ def predict_frames(estimator: PoseEstimator, source: FrameSource, limit: int | N
 
     if tracker is not None and tracker.estimator is not estimator:
         raise ConfigError("predict_frames: the tracker must wrap the estimator it is given")
-    model = model_identity(estimator)
+    described = estimator.describe()
     tracking = None if tracker is None else {
         k: list(v) if isinstance(v, tuple) else v for k, v in asdict(tracker.config).items()}
     it = iter(source)
@@ -146,7 +92,7 @@ def predict_frames(estimator: PoseEstimator, source: FrameSource, limit: int | N
             "frame": item.index, "timestamp_s": item.timestamp,
             "timestamp_source": item.timestamp_source, "files": list(item.files),
             "ok": True, "error": None, "intrinsics": asdict(source.intrinsics),
-            "model": model, "tracker": tracking, "objects": [],
+            "estimator": described, "tracker": tracking, "objects": [],
         }
         timings = {"read": 1e3 * (t_read - t0), "segment": 0.0, "predict": 0.0}
         try:
