@@ -69,6 +69,7 @@ def test_every_frame_has_its_ground_truth(scene):
     assert ids[0] == ids[1] == ids[2] == list(range(1, len(scene.objects) + 1))
     moved = 0.0
     for f, T in zip(frames, path):
+        np.testing.assert_array_equal(f.scene.T_world_from_cam, T)
         for o, so in zip(f.objects, f.scene.objects):
             np.testing.assert_allclose(o.rotation, so.rotation)
             # the object's depth pixels lie on its mesh posed by this frame's ground truth

@@ -3,9 +3,11 @@
 A :class:`PoseTracker` wraps a :class:`~priorpose.estimator.PoseEstimator` and is fed the
 frames of one camera in order (``for item in source: tracker.update(item.frame)``). Per frame:
 
-1. **Hypotheses.** Each live track predicts its pose in the new frame from its last pose,
-   moved by its last frame-to-frame motion (``motion: constant_velocity``; ``static`` keeps
-   the last pose). Its table plane, kept in the object's own frame, moves with it.
+1. **Hypotheses.** Each live track predicts its pose in the new frame: its last pose
+   (``motion: static``) or that pose moved by its last frame-to-frame motion
+   (``constant_velocity``), translated by the shift of the median of its observed points once
+   its mask in the new frame is known. Its table plane, kept in the object's own frame, moves
+   with it.
 2. **Masks.** Detections come from the caller, or from the estimator's segmenter every
    ``detect_every`` frames (and on every frame while no track is followed or one is lost). On
    a frame with detections, tracks and detections are associated one to one (Hungarian,
@@ -114,8 +116,10 @@ class TrackerConfig:
             its size on each side ...
         box_margin_m: ... plus this (m) ...
         min_height_m: ... without the pixels less than this above the table (m).
-        motion: ``"constant_velocity"`` (the hypothesis is the last pose moved by the last
-            frame-to-frame motion) or ``"static"`` (the last pose).
+        motion: ``"static"`` (the hypothesis is the last pose, moved as the observed points
+            moved) or ``"constant_velocity"`` (the last pose moved by the last frame-to-frame
+            motion first); static measured better on the rendered sequences
+            (docs/tracking.md).
         smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
             by slerp, translation linearly); 0 returns the refined pose as it is.
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
@@ -137,7 +141,7 @@ class TrackerConfig:
     box_margin: float = 0.1
     box_margin_m: float = 0.01
     min_height_m: float = 0.006
-    motion: str = "constant_velocity"
+    motion: str = "static"
     smoothing: float = 0.0
     size: str = "track"
 
@@ -569,9 +573,8 @@ class PoseTracker:
         """``{track id: (mask, table plane, observed centre)}`` for the tracks whose grown
         hypothesis box holds enough depth pixels above the table (module docstring, step 2)."""
         cfg = self.config
-        best = np.full((frame.height, frame.width), np.inf)
-        owner = np.full((frame.height, frame.width), -1, dtype=np.int64)
-        windows: dict[int, tuple[int, int, int, int]] = {}
+        W = frame.width
+        flat, norms, owners, points = [], [], [], []
         for i, tr in enumerate(tracks):
             hyp = hyps[tr.id]
             grown = hyp.size * (1 + 2 * cfg.box_margin) + 2 * cfg.box_margin_m
@@ -579,44 +582,59 @@ class PoseTracker:
             if box is None:
                 continue
             x0, y0, x1, y1 = (int(v) for v in box)
-            windows[i] = (x0, y0, x1 + 1, y1 + 1)
             vs, us = np.nonzero(frame.valid_depth[y0:y1 + 1, x0:x1 + 1])
             vs, us = vs + y0, us + x0
             pts = frame.intrinsics.backproject(us, vs, frame.depth[vs, us])
             local = np.abs((pts - hyp.translation) @ hyp.rotation)  # m, canonical axes
             inside = np.all(local <= grown / 2, axis=1)
-            norm = (local / np.maximum(hyp.size / 2, 1e-4)).max(1)  # 1 on the box's faces
-            sel = inside & (norm < best[vs, us])
-            best[vs[sel], us[sel]] = norm[sel]
-            owner[vs[sel], us[sel]] = i
+            flat.append(vs[inside] * W + us[inside])
+            # box units (1 on the hypothesis box's faces): a pixel in two grown boxes goes to
+            # the box it is deeper inside
+            norms.append((local[inside] / np.maximum(hyp.size / 2, 1e-4)).max(1))
+            owners.append(np.full(int(inside.sum()), i))
+            points.append(pts[inside])
         out: dict[int, tuple[np.ndarray, SupportPlane | None, np.ndarray]] = {}
-        min_points = self.estimator.config.min_points
-        seed = self.estimator.config.seed
-        for i, win in windows.items():
-            tr = tracks[i]
-            x0, y0, x1, y1 = win
-            mask = np.zeros((frame.height, frame.width), dtype=bool)
-            mask[y0:y1, x0:x1] = owner[y0:y1, x0:x1] == i
-            vs, us = np.nonzero(mask)
-            if vs.size < min_points:
+        if not flat:
+            return out
+        flat_all, norm_all = np.concatenate(flat), np.concatenate(norms)
+        owner_all, pts_all = np.concatenate(owners), np.concatenate(points)
+        order = np.lexsort((norm_all, flat_all))  # by pixel, then the closest box first
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = flat_all[order][1:] != flat_all[order][:-1]
+        won = np.zeros(len(order), dtype=bool)
+        won[order[first]] = True
+        min_points, seed = self.estimator.config.min_points, self.estimator.config.seed
+        for i, tr in enumerate(tracks):
+            sel = won & (owner_all == i)
+            if sel.sum() < min_points:
                 continue
-            pts = frame.intrinsics.backproject(us, vs, frame.depth[vs, us])
-            plane = None
-            if tr.plane is not None:
-                hyp = hyps[tr.id]
-                plane = refit_support_plane(frame, mask, pts,
-                                            tr.plane.moved(hyp.rotation, hyp.translation),
-                                            seed=seed)
-            if plane is None:
-                plane = estimate_support_plane(frame, mask, pts, seed=seed)
+            pix, pts = flat_all[sel], pts_all[sel]
+            mask = np.zeros(frame.height * W, dtype=bool)
+            mask[pix] = True
+            mask = mask.reshape(frame.height, W)
+            plane = self._table_under(frame, mask, pts, tr, hyps[tr.id], seed)
             if plane is not None:
                 low = plane.height(pts) < cfg.min_height_m
-                mask[vs[low], us[low]] = False
+                mask.reshape(-1)[pix[low]] = False
                 pts = pts[~low]
                 if len(pts) < min_points:
                     continue
             out[tr.id] = (mask, plane, np.median(pts, axis=0))
         return out
+
+    def _table_under(self, frame: RGBDFrame, mask: np.ndarray, pts: np.ndarray, tr: Track,
+                     hyp: ObjectPose, seed: int) -> SupportPlane | None:
+        """The table in a track's own mask (which holds the table under the object too): the
+        carried plane refitted, with the points well above it as the object's, else searched
+        for."""
+        if tr.plane is not None:
+            carried = tr.plane.moved(hyp.rotation, hyp.translation)
+            above = pts[carried.height(pts) > 2 * self.config.min_height_m]
+            if len(above) >= self.estimator.config.min_points:
+                plane = refit_support_plane(frame, mask, above, carried, seed=seed)
+                if plane is not None:
+                    return plane
+        return estimate_support_plane(frame, mask, pts, seed=seed)
 
     def _refine_tracked(self, frame: RGBDFrame, jobs: list[_Job], hyps: dict[int, ObjectPose]
                         ) -> tuple[list[ObjectPose], list[np.ndarray | None]]:

@@ -73,9 +73,11 @@ def _inlier_threshold(object_points: np.ndarray) -> float:
 
 
 def _supporting(normal: np.ndarray, offset: float, ratio: float, object_points: np.ndarray,
-                threshold: float, min_inlier_ratio: float) -> SupportPlane | None:
+                threshold: float, min_inlier_ratio: float, touching: bool = True
+                ) -> SupportPlane | None:
     """The plane oriented towards the camera, if it holds ``min_inlier_ratio`` of the
-    surroundings and the object stands on it (on the camera's side, touching it)."""
+    surroundings and the object stands on it (on the camera's side and, when ``touching``,
+    with its lowest points on it)."""
     if ratio < min_inlier_ratio:
         return None
     if offset < 0:  # orient towards the camera (the origin)
@@ -85,7 +87,7 @@ def _supporting(normal: np.ndarray, offset: float, ratio: float, object_points: 
     top = float(np.percentile(heights, 98))
     if np.median(heights) <= 0 or top <= 0:
         return None  # the object is not on the camera side: a wall behind it, not a support
-    if float(np.percentile(heights, 2)) > max(0.25 * top, 2 * threshold):
+    if touching and float(np.percentile(heights, 2)) > max(0.25 * top, 2 * threshold):
         return None  # the object floats above this plane: not what it stands on
     return plane
 
@@ -137,6 +139,7 @@ def refit_support_plane(
     predicted: SupportPlane,
     *,
     capture: float = 3.0,
+    capture_m: float = 0.02,
     margin: float = 0.6,
     max_points: int = 4000,
     min_inlier_ratio: float = 0.3,
@@ -145,17 +148,22 @@ def refit_support_plane(
     """The plane the object stands on, refitted from a prediction instead of searched for.
 
     For a sequence: ``predicted`` is the last frame's plane carried into this frame (e.g. by
-    the object's motion). The same surroundings as :func:`estimate_support_plane` within
-    ``capture`` x its inlier distance of ``predicted`` are fitted by least squares, twice
-    (the second time on the first fit's inliers); the acceptance rule is
-    :func:`estimate_support_plane`'s. None when the prediction holds too few of the
+    the object's motion), off by what the camera moved since. The same surroundings as
+    :func:`estimate_support_plane` within ``max(capture_m, capture x its inlier distance)``
+    of ``predicted`` are fitted by least squares, then those within ``capture`` inlier
+    distances of that fit, then those within one. The plane is kept when it holds
+    ``min_inlier_ratio`` of the surroundings and the object lies on its camera side; unlike
+    the search, the object's lowest points need not touch it (the prediction says which plane
+    it is, and the foot may be hidden in this view). None when a pass holds too few of the
     surroundings (then search with :func:`estimate_support_plane`).
 
     Args:
         frame, mask, object_points, margin, max_points, min_inlier_ratio, seed: as
             :func:`estimate_support_plane`.
         predicted: the expected plane (camera frame of ``frame``).
-        capture: how far from ``predicted`` a point may lie to take part, in inlier distances.
+        capture: how far from ``predicted`` a point may lie to take part, in inlier distances
+            ...
+        capture_m: ... or in metres, whichever is more.
     """
     rng = np.random.default_rng(seed)
     around = _surroundings(frame, mask, object_points, margin, max_points, rng)
@@ -163,10 +171,12 @@ def refit_support_plane(
         return None
     threshold = _inlier_threshold(object_points)
     normal, offset = np.asarray(predicted.normal, dtype=np.float64), float(predicted.offset)
-    for reach in (capture * threshold, threshold):
+    for reach in (max(capture_m, capture * threshold), capture * threshold, threshold):
         near = np.abs(around @ normal + offset) < reach
         if near.sum() < max(50, min_inlier_ratio * len(around)):
             return None
         normal, offset = least_squares_plane(around[near])
     ratio = float((np.abs(around @ normal + offset) < threshold).mean())
-    return _supporting(normal, offset, ratio, object_points, threshold, min_inlier_ratio)
+    # the prediction says which plane it is: the object's foot may be hidden this time
+    return _supporting(normal, offset, ratio, object_points, threshold, min_inlier_ratio,
+                       touching=False)
