@@ -259,3 +259,22 @@ def test_jitter_is_the_change_of_the_error_not_of_the_pose():
     assert s["tracking"]["ms_per_frame"] == pytest.approx(5.5)
     assert s["tracking"]["ms_per_frame_after_first"] == pytest.approx(4.0)
     assert s["tracking"]["5deg2cm"] == 1.0 and s["independent"]["5deg2cm"] == 1.0
+
+
+def test_bench_tracking_writes_both_methods(tmp_path, capsys):
+    from priorpose.cli import main
+
+    cam = tmp_path / "cam.json"
+    CAM.save(cam)
+    out = tmp_path / "bench.json"
+    rc = main(["bench", "tracking", "--sequences", "1", "--frames", "2", "--intrinsics",
+               str(cam), "--min-pixels", "150", "--masks", "gt", "--out", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["frames"] == 2 and res["intrinsics"]["width"] == 320
+    summary = res["results"]["gt"]["summary"]
+    assert set(summary) == {"independent", "tracking"}
+    assert summary["tracking"]["object_frames"] == summary["independent"]["object_frames"] > 0
+    assert "tracking is" in capsys.readouterr().out
+    assert main(["bench", "tracking", "--masks", "sam", "--out", str(out)]) == 1
+    assert "valid sources are ['gt', 'segmenter']" in capsys.readouterr().err

@@ -325,11 +325,13 @@ def _run_tracking(args: argparse.Namespace) -> int:
         "config": args.config, "threads": args.threads, "torch": torch.__version__,
         "sequences": args.sequences, "frames": n_frames, "seed": args.seed,
         "step_deg": args.step_deg, "intrinsics": dataclasses.asdict(intrinsics),
+        "min_pixels": args.min_pixels,
         "tracker": {k: list(v) if isinstance(v, tuple) else v
                     for k, v in dataclasses.asdict(tracker).items()},
         "render_s": render_s, "results": {}}
     for source in masks:
-        res = compare_tracking(est, sequences, masks=source, tracker_config=tracker)
+        res = compare_tracking(est, sequences, masks=source, tracker_config=tracker,
+                               min_pixels=args.min_pixels)
         result["results"][source] = {"summary": res["summary"], "per_sequence": res["sequences"]}
         rows = [{"masks": source, "method": m, **v} for m, v in res["summary"].items()]
         print(_table(rows))
@@ -455,6 +457,9 @@ def register(subparsers) -> None:
     k.add_argument("--masks", default="gt,segmenter",
                    help="mask sources, from 'gt' (ground-truth masks and categories for both "
                         "methods) and 'segmenter' (the estimator's)")
+    k.add_argument("--min-pixels", type=int, default=400,
+                   help="objects with fewer visible pixels in a frame are not scored there "
+                        "(nor given as ground-truth masks)")
     k.add_argument("--config", default="default", help="estimator config or preset")
     k.add_argument("--track-set", action="append", default=[], metavar="KEY=VALUE",
                    help="a TrackerConfig field (repeatable), e.g. detect_every=3")

@@ -134,7 +134,7 @@ class TrackerConfig:
     search_width_deg: float = 10.0
     n_hypotheses: int = 1
     icp_distances: tuple[float, ...] = (0.04, 0.02)
-    min_score: float = 0.1
+    min_score: float = 0.3
     max_score_drop: float = 0.2
     score_momentum: float = 0.7
     max_missed: int = 3
