@@ -146,7 +146,9 @@ class PoseEstimator:
             "config": cfg.source,
         }
 
-    def _observe(self, frame: RGBDFrame, det: Detection) -> ObjectObservation | None:
+    def observe(self, frame: RGBDFrame, det: Detection) -> ObjectObservation | None:
+        """The observation :meth:`predict` gives the backend for ``det`` (its points, crop and
+        pixel indices at the backend's sizes), or None with too few valid depth pixels."""
         # seeded by the mask itself, not by its place in the list: an object's points (and so
         # its pose) do not change when other detections are added, removed or reordered
         key = zlib.crc32(np.packbits(np.asarray(det.mask, dtype=bool)).tobytes())
@@ -195,7 +197,7 @@ class PoseEstimator:
                 results[i] = ObjectPose.failure(det.category, PoseStatus.EMPTY_MASK,
                                                 "the mask is empty", det.score)
                 continue
-            obs = self._observe(frame, det)
+            obs = self.observe(frame, det)
             if obs is None:
                 n = int((det.mask & frame.valid_depth).sum())
                 results[i] = ObjectPose.failure(
@@ -299,30 +301,26 @@ class PoseEstimator:
                 self._refine(batch, poses, ok)
         return [_plausible(p, batch.priors[j]) for j, p in enumerate(poses)]
 
-    def _refine(self, batch: ObservationBatch, poses: list[ObjectPose], ok: list[int],
-                refiner: Refiner | None = None) -> None:
-        """Refine ``poses[j]`` for ``j`` in ``ok`` in place of the list, with ``refiner``
-        (default: the configured one).
+    def _refine(self, batch: ObservationBatch, poses: list[ObjectPose], ok: list[int]) -> None:
+        """Refine ``poses[j]`` for ``j`` in ``ok`` in place of the list.
 
         The refiner gets copies: an object whose refinement raises, or returns something
         that is not a valid pose, keeps its unrefined pose with the reason in
         ``extras["refine_error"]``; the other objects keep their refinements.
         """
-        refiner = refiner or self.refiner
-        assert refiner is not None
-        name = type(refiner).__name__
+        name = type(self.refiner).__name__
 
         def keep(j: int, why: str) -> None:
             poses[j] = poses[j].replace(extras={**poses[j].extras, "refine_error": why})
 
         try:
-            refined = list(refiner.refine(batch.subset(ok), [poses[j].copy() for j in ok]))
+            refined = list(self.refiner.refine(batch.subset(ok), [poses[j].copy() for j in ok]))
             if len(refined) != len(ok):
                 raise RuntimeError(f"returned {len(refined)} poses for {len(ok)} objects")
         except Exception as e:
             if len(ok) > 1:  # find the object that breaks it
                 for j in ok:
-                    self._refine(batch, poses, [j], refiner)
+                    self._refine(batch, poses, [j])
                 return
             keep(ok[0], f"refiner {name} failed: {type(e).__name__}: {e}")
             return

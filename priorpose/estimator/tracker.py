@@ -647,7 +647,7 @@ class PoseTracker:
         dets, obs = [], []
         for j, job in enumerate(jobs):
             det = Detection(job.mask, job.track.category, job.score)
-            o = est._observe(frame, det)
+            o = est.observe(frame, det)
             poses.append(ObjectPose.failure(job.track.category, PoseStatus.TOO_FEW_POINTS,
                                             "too few depth points in the track's mask"))
             centres.append(None if o is None else np.median(o.points, axis=0))

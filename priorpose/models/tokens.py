@@ -13,9 +13,14 @@ from torch import nn
 
 from priorpose.errors import InvalidInputError
 from priorpose.models.image_encoders import ImageEncoder, sample_point_features
-from priorpose.models.pointnet2 import PointNet2Encoder
+from priorpose.models.pointnet2 import GeometryRouting, PointNet2Encoder
 
 __all__ = ["coordinate_mlp", "ObservationTokenizer", "PriorTokenizer"]
+
+
+def _tracing() -> bool:
+    """True while ``torch.jit.trace`` or ``torch.export`` (the ONNX exporter) records the graph."""
+    return torch.jit.is_tracing() or torch.compiler.is_exporting()
 
 
 def coordinate_mlp(out_channels: int, hidden: int = 64) -> nn.Sequential:
@@ -39,10 +44,11 @@ class ObservationTokenizer(nn.Module):
         self.pos = coordinate_mlp(pos_channels)
         self.proj = nn.Linear(geometry.out_channels + image.out_channels + pos_channels, dim)
 
-    def forward(self, xyz: torch.Tensor, crop: torch.Tensor, crop_index: torch.Tensor) -> torch.Tensor:
+    def forward(self, xyz: torch.Tensor, crop: torch.Tensor, crop_index: torch.Tensor,
+                routing: GeometryRouting | None = None) -> torch.Tensor:
         """``xyz`` ``(B, N, 3)`` normalized points, ``crop`` ``(B, 3, S, S)`` in [0, 1],
-        ``crop_index`` ``(B, N)`` -> ``(B, N, D)``."""
-        f_geo = self.geometry(xyz)
+        ``crop_index`` ``(B, N)``, ``routing`` of ``xyz`` (None: computed) -> ``(B, N, D)``."""
+        f_geo = self.geometry(xyz, routing)
         f_img = sample_point_features(self.image(crop), crop_index, crop.shape[-1])
         return self.proj(torch.cat([f_geo, f_img, self.pos(xyz)], -1))
 
@@ -69,7 +75,10 @@ class PriorTokenizer(nn.Module):
             raise InvalidInputError(f"the model was built for {self.n_prior} prior points, "
                                     f"got {prior.shape[1]}")
         cid = category_id.long() if self.n_categories > 1 else torch.zeros_like(category_id).long()
-        if cid.numel() and (int(cid.min()) < 0 or int(cid.max()) >= self.n_categories):
+        # the range check reads values, which a recorded graph cannot branch on: skipped while
+        # tracing or exporting (OnnxRuntimeNetwork checks the ids before it runs the graph)
+        if not _tracing() and cid.numel() and (int(cid.min()) < 0
+                                               or int(cid.max()) >= self.n_categories):
             raise InvalidInputError(f"category_id must be in [0, {self.n_categories}), "
                                     f"got {cid.tolist()}")
         # a one-hot product, not ``self.learn[cid]``: the backward of advanced indexing

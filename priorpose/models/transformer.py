@@ -84,6 +84,12 @@ def _stream(xyz: torch.Tensor, n_seeds: int, knn_k: int, eps: float):
     return seed_idx, q, nbr, K
 
 
+def _true_like(idx: torch.Tensor) -> torch.Tensor:
+    # a tensor source, not the scalar ``True``: the TorchScript tracer has no scatter_ for a
+    # bool scalar (docs/deploy.md)
+    return torch.ones(idx.shape, dtype=torch.bool, device=idx.device)
+
+
 @torch.no_grad()
 def build_routing(obs_xyz: torch.Tensor, prior_xyz: torch.Tensor | None, n_obs_seeds: int,
                   n_prior_seeds: int, knn_k: int, eps: float = 1e-6) -> SeedRouting:
@@ -101,14 +107,14 @@ def build_routing(obs_xyz: torch.Tensor, prior_xyz: torch.Tensor | None, n_obs_s
     s_o, q_o, nbr_o, Ko = _stream(obs_xyz, n_obs_seeds, knn_k, eps)
     if prior_xyz is None:
         allowed = torch.zeros(B, N, Ko, dtype=torch.bool, device=obs_xyz.device)
-        allowed.scatter_(2, nbr_o, True)
+        allowed.scatter_(2, nbr_o, _true_like(nbr_o))
         return SeedRouting(s_o, None, allowed, q_o, torch.gather(q_o, 1, s_o))
     M = prior_xyz.shape[1]
     s_p, q_p, nbr_p, Kp = _stream(prior_xyz, n_prior_seeds, knn_k, eps)
     allowed = torch.zeros(B, N + M, Ko + Kp, dtype=torch.bool, device=obs_xyz.device)
-    allowed[:, :N].scatter_(2, nbr_o, True)
+    allowed[:, :N].scatter_(2, nbr_o, _true_like(nbr_o))
     allowed[:, :N, Ko:] = True
-    allowed[:, N:, Ko:].scatter_(2, nbr_p, True)
+    allowed[:, N:, Ko:].scatter_(2, nbr_p, _true_like(nbr_p))
     allowed[:, N:, :Ko] = True
     q_seeds = torch.cat([torch.gather(q_o, 1, s_o), torch.gather(q_p, 1, s_p)], 1)
     return SeedRouting(s_o, s_p, allowed, torch.cat([q_o, q_p], 1), q_seeds)
@@ -260,10 +266,12 @@ class SeededTransformer(nn.Module):
         return build_routing(obs_xyz, prior_xyz, self.n_obs_seeds, self.n_prior_seeds, self.knn_k)
 
     def forward(self, obs_tokens: torch.Tensor, obs_xyz: torch.Tensor,
-                prior_tokens: torch.Tensor | None = None, prior_xyz: torch.Tensor | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor | None]:
+                prior_tokens: torch.Tensor | None = None, prior_xyz: torch.Tensor | None = None,
+                routing: SeedRouting | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """See the module docstring; ``routing``: :meth:`routing` of these coordinates (None
+        computes it)."""
         N = obs_tokens.shape[1]
-        r = self.routing(obs_xyz, prior_xyz)
+        r = routing if routing is not None else self.routing(obs_xyz, prior_xyz)
         tokens = obs_tokens if prior_tokens is None else torch.cat([obs_tokens, prior_tokens], 1)
         seed_idx = r.seed_obs if r.seed_prior is None else torch.cat([r.seed_obs, r.seed_prior + N], 1)
         bias = routing_bias(r, self.gamma, self.use_geo_gate).to(tokens.dtype)
@@ -307,8 +315,9 @@ class DenseTransformer(nn.Module):
         self.norm_out = nn.LayerNorm(dim)
 
     def forward(self, obs_tokens: torch.Tensor, obs_xyz: torch.Tensor,
-                prior_tokens: torch.Tensor | None = None, prior_xyz: torch.Tensor | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor | None]:
+                prior_tokens: torch.Tensor | None = None, prior_xyz: torch.Tensor | None = None,
+                routing: None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """See the module docstring (dense fusion has no routing: ``routing`` must be None)."""
         N = obs_tokens.shape[1]
         tokens = obs_tokens if prior_tokens is None else torch.cat([obs_tokens, prior_tokens], 1)
         for block in self.blocks:
