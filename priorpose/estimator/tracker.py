@@ -73,7 +73,8 @@ from priorpose.refine.align import AlignConfig, AlignRefiner
 from priorpose.refine.support_plane import (
     SupportPlane,
     estimate_support_plane,
-    refit_support_plane,
+    plane_inlier_distance,
+    refit_plane,
 )
 
 __all__ = ["TrackerConfig", "Track", "TrackedObject", "PoseTracker", "TRACK_MODES",
@@ -134,7 +135,7 @@ class TrackerConfig:
     search_width_deg: float = 10.0
     n_hypotheses: int = 1
     icp_distances: tuple[float, ...] = (0.04, 0.02)
-    min_score: float = 0.3
+    min_score: float = 0.1
     max_score_drop: float = 0.2
     score_momentum: float = 0.7
     max_missed: int = 3
@@ -573,8 +574,10 @@ class PoseTracker:
         """``{track id: (mask, table plane, observed centre)}`` for the tracks whose grown
         hypothesis box holds enough depth pixels above the table (module docstring, step 2)."""
         cfg = self.config
-        W = frame.width
-        flat, norms, owners, points = [], [], [], []
+        K = frame.intrinsics
+        wins: dict[int, tuple[int, int, int, int]] = {}
+        norms: dict[int, np.ndarray] = {}
+        points: dict[int, np.ndarray] = {}
         for i, tr in enumerate(tracks):
             hyp = hyps[tr.id]
             grown = hyp.size * (1 + 2 * cfg.box_margin) + 2 * cfg.box_margin_m
@@ -582,59 +585,66 @@ class PoseTracker:
             if box is None:
                 continue
             x0, y0, x1, y1 = (int(v) for v in box)
-            vs, us = np.nonzero(frame.valid_depth[y0:y1 + 1, x0:x1 + 1])
-            vs, us = vs + y0, us + x0
-            pts = frame.intrinsics.backproject(us, vs, frame.depth[vs, us])
+            x1, y1 = x1 + 1, y1 + 1
+            d = frame.depth[y0:y1, x0:x1].astype(np.float64)
+            valid = np.isfinite(d) & (d > 0)
+            d = np.where(valid, d, 0.0)
+            u = np.arange(x0, x1, dtype=np.float64)[None, :]
+            v = np.arange(y0, y1, dtype=np.float64)[:, None]
+            pts = np.stack([np.broadcast_to((u - K.cx) / K.fx, d.shape) * d,
+                            np.broadcast_to((v - K.cy) / K.fy, d.shape) * d, d], -1)
             local = np.abs((pts - hyp.translation) @ hyp.rotation)  # m, canonical axes
-            inside = np.all(local <= grown / 2, axis=1)
-            flat.append(vs[inside] * W + us[inside])
-            # box units (1 on the hypothesis box's faces): a pixel in two grown boxes goes to
-            # the box it is deeper inside
-            norms.append((local[inside] / np.maximum(hyp.size / 2, 1e-4)).max(1))
-            owners.append(np.full(int(inside.sum()), i))
-            points.append(pts[inside])
-        out: dict[int, tuple[np.ndarray, SupportPlane | None, np.ndarray]] = {}
-        if not flat:
-            return out
-        flat_all, norm_all = np.concatenate(flat), np.concatenate(norms)
-        owner_all, pts_all = np.concatenate(owners), np.concatenate(points)
-        order = np.lexsort((norm_all, flat_all))  # by pixel, then the closest box first
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = flat_all[order][1:] != flat_all[order][:-1]
-        won = np.zeros(len(order), dtype=bool)
-        won[order[first]] = True
-        min_points, seed = self.estimator.config.min_points, self.estimator.config.seed
-        for i, tr in enumerate(tracks):
-            sel = won & (owner_all == i)
-            if sel.sum() < min_points:
-                continue
-            pix, pts = flat_all[sel], pts_all[sel]
-            mask = np.zeros(frame.height * W, dtype=bool)
-            mask[pix] = True
-            mask = mask.reshape(frame.height, W)
-            plane = self._table_under(frame, mask, pts, tr, hyps[tr.id], seed)
-            if plane is not None:
-                low = plane.height(pts) < cfg.min_height_m
-                mask.reshape(-1)[pix[low]] = False
-                pts = pts[~low]
-                if len(pts) < min_points:
+            inside = valid & np.all(local <= grown / 2, axis=-1)
+            # box units (1 on the hypothesis box's faces): where grown boxes overlap, a pixel
+            # goes to the box it lies deeper inside
+            norms[i] = np.where(inside, (local / np.maximum(hyp.size / 2, 1e-4)).max(-1),
+                                np.inf)
+            wins[i], points[i] = (x0, y0, x1, y1), pts
+        owned = {i: np.isfinite(n) for i, n in norms.items()}
+        for i in norms:
+            for j in norms:
+                if j == i:
                     continue
-            out[tr.id] = (mask, plane, np.median(pts, axis=0))
+                (a0, b0, a1, b1), (c0, d0, c1, d1) = wins[i], wins[j]
+                X0, Y0, X1, Y1 = max(a0, c0), max(b0, d0), min(a1, c1), min(b1, d1)
+                if X0 >= X1 or Y0 >= Y1:
+                    continue
+                ni = norms[i][Y0 - b0:Y1 - b0, X0 - a0:X1 - a0]
+                nj = norms[j][Y0 - d0:Y1 - d0, X0 - c0:X1 - c0]
+                lose = (nj < ni) | ((nj == ni) & (j < i) & np.isfinite(ni))
+                owned[i][Y0 - b0:Y1 - b0, X0 - a0:X1 - a0] &= ~lose
+        out: dict[int, tuple[np.ndarray, SupportPlane | None, np.ndarray]] = {}
+        min_points, seed = self.estimator.config.min_points, self.estimator.config.seed
+        for i, own in owned.items():
+            tr, hyp = tracks[i], hyps[tracks[i].id]
+            pts = points[i]
+            plane = self._table_in_window(pts, own, tr, hyp)
+            x0, y0, x1, y1 = wins[i]
+            mask = np.zeros((frame.height, frame.width), dtype=bool)
+            if plane is None and int(own.sum()) >= min_points:  # no carried table: search
+                mask[y0:y1, x0:x1] = own
+                plane = estimate_support_plane(frame, mask, pts[own], seed=seed)
+            if plane is not None:
+                own = own & (pts @ plane.normal + plane.offset >= cfg.min_height_m)
+            if int(own.sum()) < min_points:
+                continue
+            mask[y0:y1, x0:x1] = own
+            out[tr.id] = (mask, plane, np.median(pts[own], axis=0))
         return out
 
-    def _table_under(self, frame: RGBDFrame, mask: np.ndarray, pts: np.ndarray, tr: Track,
-                     hyp: ObjectPose, seed: int) -> SupportPlane | None:
-        """The table in a track's own mask (which holds the table under the object too): the
-        carried plane refitted, with the points well above it as the object's, else searched
-        for."""
-        if tr.plane is not None:
-            carried = tr.plane.moved(hyp.rotation, hyp.translation)
-            above = pts[carried.height(pts) > 2 * self.config.min_height_m]
-            if len(above) >= self.estimator.config.min_points:
-                plane = refit_support_plane(frame, mask, above, carried, seed=seed)
-                if plane is not None:
-                    return plane
-        return estimate_support_plane(frame, mask, pts, seed=seed)
+    def _table_in_window(self, pts: np.ndarray, own: np.ndarray, tr: Track, hyp: ObjectPose
+                         ) -> SupportPlane | None:
+        """The table under a track, refitted from its carried plane on the ``(h, w, 3)``
+        window points near it (the table around and under the object's box), or None."""
+        if tr.plane is None:
+            return None
+        carried = tr.plane.moved(hyp.rotation, hyp.translation)
+        flat = pts.reshape(-1, 3)
+        valid = flat[:, 2] > 0
+        reach = 0.02
+        near = flat[valid & (np.abs(flat @ carried.normal + carried.offset) < 2 * reach)]
+        return refit_plane(near, carried, plane_inlier_distance(float(hyp.translation[2])),
+                           capture_m=reach)
 
     def _refine_tracked(self, frame: RGBDFrame, jobs: list[_Job], hyps: dict[int, ObjectPose]
                         ) -> tuple[list[ObjectPose], list[np.ndarray | None]]:

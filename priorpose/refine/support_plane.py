@@ -15,7 +15,8 @@ from scipy.ndimage import binary_dilation
 from priorpose.core.frame import RGBDFrame
 from priorpose.geometry.plane import fit_plane_ransac, least_squares_plane
 
-__all__ = ["SupportPlane", "estimate_support_plane", "refit_support_plane"]
+__all__ = ["SupportPlane", "estimate_support_plane", "refit_support_plane", "refit_plane",
+           "plane_inlier_distance"]
 
 
 @dataclass(frozen=True)
@@ -67,9 +68,15 @@ def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray,
     return around if len(around) >= 50 else None
 
 
+def plane_inlier_distance(depth_m: float) -> float:
+    """The plane inlier distance (m) at a depth (m): 3 mm, 5 mm per metre beyond 0.6 m (depth
+    noise grows with distance)."""
+    return max(0.003, 0.005 * float(depth_m))
+
+
 def _inlier_threshold(object_points: np.ndarray) -> float:
-    """The plane inlier distance (m) at the object's depth: depth noise grows with distance."""
-    return max(0.003, 0.005 * float(np.median(object_points, axis=0)[2]))
+    """:func:`plane_inlier_distance` at the object's median depth."""
+    return plane_inlier_distance(float(np.median(object_points, axis=0)[2]))
 
 
 def _supporting(normal: np.ndarray, offset: float, ratio: float, object_points: np.ndarray,
@@ -170,13 +177,33 @@ def refit_support_plane(
     if around is None:
         return None
     threshold = _inlier_threshold(object_points)
+    fit = refit_plane(around, predicted, threshold, capture=capture, capture_m=capture_m,
+                      min_inlier_ratio=min_inlier_ratio)
+    if fit is None:
+        return None
+    # the prediction says which plane it is: the object's foot may be hidden this time
+    return _supporting(fit.normal, fit.offset, fit.inlier_ratio, object_points, threshold,
+                       min_inlier_ratio, touching=False)
+
+
+def refit_plane(points: np.ndarray, predicted: SupportPlane, threshold: float, *,
+                capture: float = 3.0, capture_m: float = 0.02, min_inlier_ratio: float = 0.3,
+                min_points: int = 50, max_points: int = 4000) -> SupportPlane | None:
+    """The plane near ``predicted`` in ``(N, 3)`` points (m): least squares on those within
+    ``max(capture_m, capture x threshold)`` of it, then on those within ``capture`` x
+    ``threshold`` of that fit, then within ``threshold``; oriented towards the camera (the
+    origin). None when a pass holds fewer than ``min_points`` or ``min_inlier_ratio`` of the
+    points. ``inlier_ratio`` of the result: the fraction within ``threshold``. At most
+    ``max_points`` of the points are used (every k-th: deterministic)."""
+    pts = np.asarray(points, dtype=np.float64)
+    pts = pts[::max(1, -(-len(pts) // max_points))]
     normal, offset = np.asarray(predicted.normal, dtype=np.float64), float(predicted.offset)
     for reach in (max(capture_m, capture * threshold), capture * threshold, threshold):
-        near = np.abs(around @ normal + offset) < reach
-        if near.sum() < max(50, min_inlier_ratio * len(around)):
+        near = np.abs(pts @ normal + offset) < reach
+        if near.sum() < max(min_points, min_inlier_ratio * len(pts)):
             return None
-        normal, offset = least_squares_plane(around[near])
-    ratio = float((np.abs(around @ normal + offset) < threshold).mean())
-    # the prediction says which plane it is: the object's foot may be hidden this time
-    return _supporting(normal, offset, ratio, object_points, threshold, min_inlier_ratio,
-                       touching=False)
+        normal, offset = least_squares_plane(pts[near])
+    if offset < 0:
+        normal, offset = -normal, -offset
+    return SupportPlane(normal, float(offset), float((np.abs(pts @ normal + offset)
+                                                      < threshold).mean()))
