@@ -578,6 +578,7 @@ class PoseTracker:
         wins: dict[int, tuple[int, int, int, int]] = {}
         norms: dict[int, np.ndarray] = {}
         points: dict[int, np.ndarray] = {}
+        around: dict[int, np.ndarray] = {}
         for i, tr in enumerate(tracks):
             hyp = hyps[tr.id]
             grown = hyp.size * (1 + 2 * cfg.box_margin) + 2 * cfg.box_margin_m
@@ -586,20 +587,27 @@ class PoseTracker:
                 continue
             x0, y0, x1, y1 = (int(v) for v in box)
             x1, y1 = x1 + 1, y1 + 1
-            d = frame.depth[y0:y1, x0:x1].astype(np.float64)
+            d = frame.depth[y0:y1, x0:x1].astype(np.float32)
             valid = np.isfinite(d) & (d > 0)
-            d = np.where(valid, d, 0.0)
-            u = np.arange(x0, x1, dtype=np.float64)[None, :]
-            v = np.arange(y0, y1, dtype=np.float64)[:, None]
-            pts = np.stack([np.broadcast_to((u - K.cx) / K.fx, d.shape) * d,
-                            np.broadcast_to((v - K.cy) / K.fy, d.shape) * d, d], -1)
-            local = np.abs((pts - hyp.translation) @ hyp.rotation)  # m, canonical axes
-            inside = valid & np.all(local <= grown / 2, axis=-1)
-            # box units (1 on the hypothesis box's faces): where grown boxes overlap, a pixel
-            # goes to the box it lies deeper inside
-            norms[i] = np.where(inside, (local / np.maximum(hyp.size / 2, 1e-4)).max(-1),
-                                np.inf)
-            wins[i], points[i] = (x0, y0, x1, y1), pts
+            d = np.where(valid, d, np.float32(0))
+            u = (np.arange(x0, x1, dtype=np.float32) - np.float32(K.cx)) / np.float32(K.fx)
+            v = (np.arange(y0, y1, dtype=np.float32) - np.float32(K.cy)) / np.float32(K.fy)
+            xyz = (u[None, :] * d, v[:, None] * d, d)  # camera frame, m, (h, w) each
+            # box units along each canonical axis: 1 on the hypothesis box's faces; where grown
+            # boxes overlap, a pixel goes to the box it lies deeper inside
+            R, t = hyp.rotation.astype(np.float32), hyp.translation.astype(np.float32)
+            limit = (grown / np.maximum(hyp.size, 1e-4)).astype(np.float32)
+            half = np.maximum(hyp.size / 2, 1e-4).astype(np.float32)
+            norm = np.zeros(d.shape, dtype=np.float32)
+            inside = valid
+            for k in range(3):
+                a = np.abs((xyz[0] - t[0]) * R[0, k] + (xyz[1] - t[1]) * R[1, k]
+                           + (xyz[2] - t[2]) * R[2, k]) / half[k]
+                inside = inside & (a <= limit[k])
+                np.maximum(norm, a, out=norm)
+            norms[i] = np.where(inside, norm, np.float32(np.inf))
+            wins[i], points[i] = (x0, y0, x1, y1), np.stack(xyz, -1)
+            around[i] = valid & (norm > 1)  # outside the object's box: table candidates
         owned = {i: np.isfinite(n) for i, n in norms.items()}
         for i in norms:
             for j in norms:
@@ -618,7 +626,7 @@ class PoseTracker:
         for i, own in owned.items():
             tr, hyp = tracks[i], hyps[tracks[i].id]
             pts = points[i]
-            plane = self._table_in_window(pts, own, tr, hyp)
+            plane = self._table_in_window(pts[around[i]], tr, hyp)
             x0, y0, x1, y1 = wins[i]
             mask = np.zeros((frame.height, frame.width), dtype=bool)
             if plane is None and int(own.sum()) >= min_points:  # no carried table: search
@@ -632,17 +640,15 @@ class PoseTracker:
             out[tr.id] = (mask, plane, np.median(pts[own], axis=0))
         return out
 
-    def _table_in_window(self, pts: np.ndarray, own: np.ndarray, tr: Track, hyp: ObjectPose
+    def _table_in_window(self, pts: np.ndarray, tr: Track, hyp: ObjectPose
                          ) -> SupportPlane | None:
-        """The table under a track, refitted from its carried plane on the ``(h, w, 3)``
-        window points near it (the table around and under the object's box), or None."""
+        """The table under a track, refitted from its carried plane on ``(N, 3)`` points of
+        its window outside its hypothesis box (the table around it), or None."""
         if tr.plane is None:
             return None
         carried = tr.plane.moved(hyp.rotation, hyp.translation)
-        flat = pts.reshape(-1, 3)
-        valid = flat[:, 2] > 0
         reach = 0.02
-        near = flat[valid & (np.abs(flat @ carried.normal + carried.offset) < 2 * reach)]
+        near = pts[np.abs(pts @ carried.normal + carried.offset) < 2 * reach]
         return refit_plane(near, carried, plane_inlier_distance(float(hyp.translation[2])),
                            capture_m=reach)
 
