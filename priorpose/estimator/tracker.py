@@ -19,7 +19,9 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
    hypothesis; the cost is ``(1 - IoU) + distance / gate``. On a frame without detections
    each track found in the previous frame takes the pixels whose depth point lies in its
    hypothesis' 3D box grown by ``box_margin`` (the closest box, in box units, where boxes
-   overlap), less those within ``min_height_m`` of the table.
+   overlap), less those within ``min_height_m`` of the table (its carried plane refitted on
+   the window's points outside the hypothesis box,
+   :func:`~priorpose.refine.support_plane.refit_plane`).
 3. **Tracked objects** (found in the previous frame) are refined from their hypothesis by the
    ``align`` refiner (:mod:`priorpose.refine.align`), without the network: the hypothesis has
    no second rotation estimate, so the yaw search half-width is the tracker's
