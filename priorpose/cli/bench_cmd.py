@@ -321,12 +321,14 @@ def _run_tracking(args: argparse.Namespace) -> int:
     intrinsics = CameraIntrinsics.from_spec(args.intrinsics)
     t0 = time.perf_counter()
     sequences = render_benchmark_sequences(args.sequences, n_frames, seed=args.seed,
-                                           intrinsics=intrinsics, step_deg=args.step_deg)
+                                           intrinsics=intrinsics, step_deg=args.step_deg,
+                                           split=args.split)
     render_s = time.perf_counter() - t0
     est = PoseEstimator.from_config(args.config)
     result: dict[str, Any] = {
         "config": args.config, "threads": args.threads, "torch": torch.__version__,
         "sequences": args.sequences, "frames": n_frames, "seed": args.seed,
+        "split": args.split,
         "step_deg": args.step_deg, "intrinsics": dataclasses.asdict(intrinsics),
         "min_pixels": args.min_pixels,
         "tracker": {k: list(v) if isinstance(v, tuple) else v
@@ -471,7 +473,9 @@ def register(subparsers) -> None:
     r.add_argument("--configs", default="priorpose,default",
                    help="estimator presets or files whose sensitivity to the point sample is "
                         "measured (comma list; --data, --limit default 40, --split)")
-    r.add_argument("--split", default="val")
+    r.add_argument("--split", default="val",
+                   help="dataset split (resampling) or SynthNOCS split of the rendered sequences "
+                        "(tracking): choose settings on val, report on test")
     r.add_argument("--n-seeds", type=int, default=10, help="point samples per object")
     k = p.add_argument_group("tracking")
     k.add_argument("--sequences", type=int, default=3, help="rendered sequences")

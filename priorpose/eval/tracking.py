@@ -67,15 +67,19 @@ def render_benchmark_sequences(
     step_deg: float = 1.5,
     noise: bool = True,
     nthreads: int = 0,
+    split: str = "test",
 ) -> list[list[Any]]:
-    """``n_sequences`` rendered sequences of the SynthNOCS test split (scene seeds ``seed``,
+    """``n_sequences`` rendered sequences of a SynthNOCS split (scene seeds ``seed``,
     ``seed + 1``, ...): a camera circling the table by ``step_deg`` per frame
-    (:func:`~priorpose.synth.orbit_camera_path`), the default depth noise when ``noise``."""
+    (:func:`~priorpose.synth.orbit_camera_path`), the default depth noise when ``noise``.
+
+    ``split`` picks the instance shapes (:data:`priorpose.synth.scene.SPLITS`): choose the
+    tracker's settings on ``"val"`` sequences, report on ``"test"`` ones."""
     from priorpose.synth import DepthNoise, orbit_camera_path, render_sequence, sample_scene
 
     out = []
     for s in range(int(seed), int(seed) + int(n_sequences)):
-        scene = sample_scene(s, intrinsics, split="test", n_objects=n_objects,
+        scene = sample_scene(s, intrinsics, split=split, n_objects=n_objects,
                              n_distractors=n_distractors)
         path = orbit_camera_path(scene, n_frames, step_deg=step_deg)
         out.append(render_sequence(scene, path, DepthNoise() if noise else None,
