@@ -27,6 +27,15 @@ tables end to end.
   (:func:`priorpose.deploy.bench_runtimes`; it exports the ONNX graphs it needs first)::
 
       OMP_NUM_THREADS=2 priorpose bench runtime --threads 2 --batches 1,8 --repeats 20
+- ``tracking``: :class:`~priorpose.estimator.PoseTracker` against independent per-frame
+  predictions on rendered sequences (a camera circling a table, ``--sequences`` x
+  ``--frames``, SynthNOCS test split, scene seeds from ``--seed``), on the same frames,
+  interleaved: mean rotation and translation error, 5deg2cm / 10deg5cm, frame-to-frame jitter
+  and ms per frame, with ground-truth masks and/or the segmenter (``--masks gt,segmenter``)
+  (:mod:`priorpose.eval.tracking`)::
+
+      priorpose bench tracking --sequences 3 --frames 30 --masks gt,segmenter
+
 - ``ablation``: train every variant of the paper's Tables 6-8 on SynthNOCS with one budget,
   evaluate each on the test split and write ``RUNS/summary.json`` and ``RUNS/tables.md``
   (:mod:`priorpose.experiments.ablation`; resumable, finished variants are not rerun)::
@@ -82,6 +91,70 @@ def _run_ablation(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tracker_overrides(pairs: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` tracker settings, values read as YAML (``detect_every=3``)."""
+    import yaml
+
+    from priorpose.errors import ConfigError
+
+    out: dict[str, Any] = {}
+    for kv in pairs:
+        key, sep, value = kv.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--track-set takes KEY=VALUE, got {kv!r}")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def _run_tracking(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import torch
+
+    from priorpose.core.camera import CameraIntrinsics
+    from priorpose.errors import InvalidInputError
+    from priorpose.estimator import PoseEstimator, TrackerConfig
+    from priorpose.eval.tracking import MASK_SOURCES, compare_tracking, render_benchmark_sequences
+
+    torch.set_num_threads(args.threads)
+    masks = [m.strip() for m in args.masks.split(",") if m.strip()]
+    bad = [m for m in masks if m not in MASK_SOURCES]
+    if bad or not masks:
+        raise InvalidInputError(f"--masks {args.masks!r}: valid sources are {list(MASK_SOURCES)}")
+    tracker = TrackerConfig.from_dict(_tracker_overrides(args.track_set))
+    n_frames = 30 if args.frames is None else args.frames
+    intrinsics = CameraIntrinsics.from_spec(args.intrinsics)
+    t0 = time.perf_counter()
+    sequences = render_benchmark_sequences(args.sequences, n_frames, seed=args.seed,
+                                           intrinsics=intrinsics, step_deg=args.step_deg,
+                                           split=args.split)
+    render_s = time.perf_counter() - t0
+    est = PoseEstimator.from_config(args.config)
+    result: dict[str, Any] = {
+        "config": args.config, "threads": args.threads, "torch": torch.__version__,
+        "sequences": args.sequences, "frames": n_frames, "seed": args.seed,
+        "split": args.split,
+        "step_deg": args.step_deg, "intrinsics": dataclasses.asdict(intrinsics),
+        "min_pixels": args.min_pixels,
+        "tracker": {k: list(v) if isinstance(v, tuple) else v
+                    for k, v in dataclasses.asdict(tracker).items()},
+        "render_s": render_s, "results": {}}
+    for source in masks:
+        res = compare_tracking(est, sequences, masks=source, tracker_config=tracker,
+                               min_pixels=args.min_pixels)
+        result["results"][source] = {"summary": res["summary"], "per_sequence": res["sequences"]}
+        rows = [{"masks": source, "method": m, **v} for m, v in res["summary"].items()]
+        print(_table(rows))
+        ind, trk = res["summary"]["independent"], res["summary"]["tracking"]
+        print(f"  {source}: tracking is {ind['ms_per_frame'] / trk['ms_per_frame']:.2f}x "
+              "faster per frame")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
 def _run_runtime(args: argparse.Namespace) -> int:
     import torch
 
@@ -122,6 +195,8 @@ def _run(args: argparse.Namespace) -> int:
         return _run_ablation(args)
     if args.what == "runtime":
         return _run_runtime(args)
+    if args.what == "tracking":
+        return _run_tracking(args)
     if args.what == "train":
         settings = dict(TRAIN_SETTINGS)
         if args.setting:
@@ -159,7 +234,7 @@ def register(subparsers) -> None:
                               description=__doc__.split("\n\n")[0])
     p.add_argument("what", nargs="?",
                    choices=("model", "fusion", "all", "ablation", "train", "resampling",
-                            "runtime"),
+                            "runtime", "tracking"),
                    default="all")
     p.add_argument("--presets", default="cpu-small,paper")
     p.add_argument("--tokens", default=",".join(map(str, TOKENS)))
@@ -195,6 +270,25 @@ def register(subparsers) -> None:
     r.add_argument("--configs", default="priorpose,default",
                    help="estimator presets or files whose sensitivity to the point sample is "
                         "measured (comma list; --data, --limit default 40, --split)")
-    r.add_argument("--split", default="val")
+    r.add_argument("--split", default="val",
+                   help="dataset split (resampling) or SynthNOCS split of the rendered sequences "
+                        "(tracking): choose settings on val, report on test")
     r.add_argument("--n-seeds", type=int, default=10, help="point samples per object")
+    k = p.add_argument_group("tracking")
+    k.add_argument("--sequences", type=int, default=3, help="rendered sequences")
+    k.add_argument("--frames", type=int, default=None, help="frames per sequence (default 30)")
+    k.add_argument("--seed", type=int, default=0, help="scene seed of the first sequence")
+    k.add_argument("--step-deg", type=float, default=1.5,
+                   help="the camera's turn about the table per frame (degrees)")
+    k.add_argument("--intrinsics", default="camera25",
+                   help="the rendered camera: 'camera25', 'real275' or a JSON file")
+    k.add_argument("--masks", default="gt,segmenter",
+                   help="mask sources, from 'gt' (ground-truth masks and categories for both "
+                        "methods) and 'segmenter' (the estimator's)")
+    k.add_argument("--min-pixels", type=int, default=400,
+                   help="objects with fewer visible pixels in a frame are not scored there "
+                        "(nor given as ground-truth masks)")
+    k.add_argument("--config", default="default", help="estimator config or preset")
+    k.add_argument("--track-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a TrackerConfig field (repeatable), e.g. detect_every=3")
     p.set_defaults(func=_run)
