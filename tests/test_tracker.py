@@ -12,8 +12,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from priorpose import CameraIntrinsics, Detection, PoseEstimator, PoseTracker, TrackerConfig
+from priorpose.core.symmetry import is_y_symmetric
 from priorpose.errors import ConfigError, InvalidInputError, TrackingError
-from priorpose.eval.pose_errors import is_y_symmetric
 from priorpose.eval.tracking import ObjectFrame, _summarise, compare_tracking
 from priorpose.geometry import geodesic_angle_deg, y_axis_angle_deg
 from priorpose.synth import DepthNoise, orbit_camera_path, render_sequence, sample_scene

@@ -28,7 +28,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from priorpose import CameraIntrinsics, Detection, ObjectPose, PoseEstimator, PoseTracker
-from priorpose.eval.pose_errors import is_y_symmetric
+from priorpose.core.symmetry import is_y_symmetric
 from priorpose.geometry import geodesic_angle_deg, y_axis_angle_deg
 from priorpose.synth import DepthNoise, orbit_camera_path, render_sequence, sample_scene
 from priorpose.viz import draw_poses

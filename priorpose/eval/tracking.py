@@ -46,9 +46,10 @@ from typing import Any
 import numpy as np
 
 from priorpose.core.camera import CameraIntrinsics
+from priorpose.core.pose_error import pose_error
+from priorpose.core.symmetry import is_y_symmetric
 from priorpose.errors import InvalidInputError
-from priorpose.eval.pose_errors import is_y_symmetric
-from priorpose.geometry import closest_rotation_about_y, geodesic_angle_deg, y_axis_angle_deg
+from priorpose.geometry import closest_rotation_about_y, geodesic_angle_deg
 
 __all__ = ["MASK_SOURCES", "render_benchmark_sequences", "compare_tracking", "ObjectFrame"]
 
@@ -205,10 +206,18 @@ def compare_tracking(
                          "n_frames": [len(s) for s in sequences]}}
 
 
+def _rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
 def _errors(r: ObjectFrame) -> tuple[float, float]:
+    """``(rotation °, translation cm)`` by the benchmark's one rule (:func:`core.pose_error`)."""
     assert r.rotation is not None and r.translation is not None
-    rot = (y_axis_angle_deg if r.symmetric else geodesic_angle_deg)(r.rotation_gt, r.rotation)
-    return rot, 100.0 * float(np.linalg.norm(r.translation - r.translation_gt))
+    e = pose_error(_rigid(r.rotation, r.translation), _rigid(r.rotation_gt, r.translation_gt),
+                   r.symmetric)
+    return e.rotation_deg, e.translation_cm
 
 
 def _error_rotation(r: ObjectFrame) -> np.ndarray:
