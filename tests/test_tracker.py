@@ -239,7 +239,7 @@ def test_jitter_is_the_change_of_the_error_not_of_the_pose():
     """A pose with a constant offset from a moving ground truth has zero jitter; one whose
     error flips between +a and -a has jitter 2a; errors are measured where both have poses."""
     recs, a = [], 3.0
-    off = Rotation.from_rotvec([0, np.radians(5), 0]).as_matrix()
+    off = Rotation.from_rotvec([0, np.radians(4.5), 0]).as_matrix()  # inside 5°, off the edge
     for f in range(4):
         R_gt = Rotation.from_rotvec([0, 0, np.radians(4 * f)]).as_matrix()
         t_gt = np.array([0.01 * f, 0, 0.6])
@@ -252,7 +252,7 @@ def test_jitter_is_the_change_of_the_error_not_of_the_pose():
     s = _summarise(recs, times)
     assert s["independent"]["jitter_rotation_deg"] == pytest.approx(0.0, abs=1e-6)
     assert s["independent"]["jitter_translation_cm"] == pytest.approx(0.0, abs=1e-9)
-    assert s["independent"]["rotation_deg"] == pytest.approx(5.0)
+    assert s["independent"]["rotation_deg"] == pytest.approx(4.5)
     assert s["independent"]["translation_cm"] == pytest.approx(1.0)
     assert s["tracking"]["jitter_rotation_deg"] == pytest.approx(2 * a)
     assert s["tracking"]["jitter_translation_cm"] == pytest.approx(0.4)
