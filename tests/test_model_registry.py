@@ -166,6 +166,7 @@ def test_models_command_lists_the_records(capsys):
 
     assert main(["models", "priorpose.cpu-small*"]) == 0
     out = capsys.readouterr().out
+    assert "priorpose.cpu-small-v5" in out and "priorpose-cpu-small-v5.safetensors (ok)" in out
     assert "priorpose.cpu-small-v4" in out and "priorpose-cpu-small.safetensors (ok)" in out
     assert "512 pts, 96 px" in out and "priorpose.paper" not in out
     assert main(["models", "--show", DEFAULT_MODEL]) == 0

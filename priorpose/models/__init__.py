@@ -1,6 +1,6 @@
 """The PriorPose network and its parts (pure torch, CPU-friendly).
 
-``PriorPoseNet(ModelConfig)``; named models (``priorpose.cpu-small-v4``) and architectures in
+``PriorPoseNet(ModelConfig)``; named models (``priorpose.cpu-small-v5``) and architectures in
 :mod:`~priorpose.models.registry`; fusion in
 :mod:`~priorpose.models.transformer`, point ops in :mod:`~priorpose.models.ops`; ONNX and
 TorchScript export in :mod:`~priorpose.models.export`.

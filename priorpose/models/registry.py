@@ -7,15 +7,16 @@ observation contract (:class:`~priorpose.observation.ObservationSpec`: the ``n_o
 the SHA-256 of the release, and the category classifier shipped with it. The family is the
 backend that runs it (``priorpose``, ``priorpose-serial``, ``priorpose-noprior``); the tag is
 the architecture (``cpu-small``, ``paper``: no weights, train them) or a release
-(``cpu-small-v4``).
+(``cpu-small-v5``, the shipped one; ``cpu-small-v4``, the one before, kept so that a config
+pinned to it gives the same poses).
 
 One factory, :func:`resolve_network_config` / :func:`create_network`, turns a model section
-(``"priorpose.cpu-small-v4"``, ``{name: priorpose.cpu-small, d_model: 64}``, the older
+(``"priorpose.cpu-small-v5"``, ``{name: priorpose.cpu-small, d_model: 64}``, the older
 ``{preset: cpu-small, variant: serial}`` or a checkpoint's resolved config) into a network for
 training, inference and export; the name goes into every checkpoint's header
 (:func:`~priorpose.train.checkpoint.save_weights`). ``priorpose models`` lists the records.
 
->>> get_model("priorpose.cpu-small-v4").observation
+>>> get_model("priorpose.cpu-small-v5").observation
 ObservationSpec(n_points=512, crop_size=96, outlier_factor=None)
 >>> list_models("*cpu-small*")[:3]
 ['priorpose-noprior.cpu-small', 'priorpose-serial.cpu-small', 'priorpose.cpu-small']
@@ -71,7 +72,7 @@ ARCHITECTURES: Mapping[str, ModelConfig] = MappingProxyType({
 })
 
 #: the model of the ``default`` and ``priorpose`` presets
-DEFAULT_MODEL = "priorpose.cpu-small-v4"
+DEFAULT_MODEL = "priorpose.cpu-small-v5"
 
 
 @dataclass(frozen=True)
@@ -221,8 +222,16 @@ register_model(PretrainedModel(
                         "306bfc80861d0162e50e2f2c59d231ffe527dc36ed3f83879eee7c47b0f687f7"),
     classifier=WeightsFile("classifier.safetensors",
                            "c050c42e849f2bcf6cbadfe68950a087df10d2dd5302f1155ba15ad84a913933"),
-    description="shipped: cpu-small trained on SynthNOCS train, 280k samples "
-                "(docs/model_zoo.md)"))
+    description="cpu-small trained on SynthNOCS train, 280k samples; shipped until "
+                "2026-12-16 (docs/model_zoo.md)"))
+
+register_model(PretrainedModel(
+    "priorpose.cpu-small-v5", ARCHITECTURES["cpu-small"],
+    weights=WeightsFile("priorpose-cpu-small-v5.safetensors",
+                        "528e5b30b88acfe88f066acdfd64f629270053f7a7d93cd5cab69b13d3d2e320"),
+    classifier=WeightsFile("classifier.safetensors",
+                           "c050c42e849f2bcf6cbadfe68950a087df10d2dd5302f1155ba15ad84a913933"),
+    description="shipped: v4 trained for 48k more samples, 328k in all (docs/model_zoo.md)"))
 
 
 def resolve_network_config(section: str | Mapping[str, Any]) -> tuple[ModelConfig, str]:
