@@ -104,6 +104,25 @@ def test_small_objects_are_skipped_with_a_count(root):
     assert len(ds) == 0 and ds.skipped["fewer than 1000000 points"] == 4
 
 
+def test_a_frame_whose_depth_fails_the_checks_is_skipped_and_the_cache_builds(root, tmp_path):
+    """A rendered frame whose depth is implausible (a camera 15 mm from an object, as
+    SynthNOCS train 00123/0005) is skipped by the index as unreadable, so building the sample
+    cache does not stop on it; the other frame's objects are served."""
+    from PIL import Image
+
+    from priorpose.data import samples
+
+    samples._INDEX_CACHE.clear()
+    depth = root / "train" / "00000" / "0001_depth.png"
+    d = np.asarray(Image.open(depth))
+    Image.fromarray(np.where(d > 0, 15, 0).astype(np.uint16)).save(depth)  # 15 mm everywhere
+    ds = ObjectSampleDataset(root, priors=_priors(), n_points=64, crop_size=32, min_points=16,
+                             cache_dir=tmp_path / "cache")
+    assert len(ds) == 2 and ds.skipped["unreadable frame"] == 1
+    ds.use_sample_cache(variants=1, progress=False)
+    assert all(np.isfinite(ds[i]["points"].numpy()).all() for i in range(len(ds)))
+
+
 def test_frame_groups_name_each_items_frame_and_the_index_is_reused(root):
     from priorpose.data import samples
 

@@ -53,8 +53,10 @@ if TYPE_CHECKING:
 __all__ = ["CACHE_VERSION", "default_cache_dir", "frames_fingerprint", "cache_lock",
            "SampleCacheSpec", "SampleCache"]
 
-#: Bump when the same inputs would produce different cache contents.
-CACHE_VERSION = "1"
+#: Bump when the same inputs would produce different cache contents. 2: frames whose depth
+#: fails :class:`~priorpose.core.frame.RGBDFrame`'s plausibility checks (added after 1) are
+#: skipped by the object index, where version-1 indexes still list their objects.
+CACHE_VERSION = "2"
 
 _FRAME_FILES = ("color.png", "mask.png", "meta.txt", "label.pkl")
 

@@ -366,7 +366,7 @@ class ObjectSampleDataset(Dataset):
         for ref in refs:
             try:
                 fr = read_frame(ref, with_models=False, with_coord=False)
-            except DatasetError:
+            except DatasetError:  # unreadable, or depth that fails RGBDFrame's checks
                 skipped["unreadable frame"] += 1
                 continue
             valid = fr.frame.valid_depth
