@@ -136,6 +136,27 @@ def test_a_wrong_hypothesis_drops_the_score_and_is_redetected(frames, estimator)
     assert all(o.mode == "tracked" for o in out if o.track_id != camera.id)
 
 
+def test_the_network_check_replaces_a_yaw_the_registration_kept(frames, estimator):
+    """A tracked pose off by 15 deg about the up axis (how a near-symmetric body drifts while
+    the camera circles it): with ``check_every: 1`` the network alone disagrees, and the full
+    estimate replaces it."""
+    tracker = PoseTracker(estimator, check_every=1, check_max_deg=6.0)
+    for rendered in frames[:2]:
+        dets, oids = _gt_dets(rendered)
+        tracker.update(rendered.frame, dets)
+    camera = next(tr for tr in tracker.tracks if tr.category == "camera")
+    turn = Rotation.from_rotvec(camera.pose.rotation[:, 1] * np.radians(15)).as_matrix()
+    camera.pose = camera.pose.replace(rotation=turn @ camera.pose.rotation)
+    camera.previous = None
+    dets, oids = _gt_dets(frames[2])
+    obj = next(o for o in tracker.update(frames[2].frame, dets) if o.track_id == camera.id)
+    assert obj.mode == "redetected"
+    rot, trans = _errors(frames[2], oids[obj.detection], obj.pose)
+    assert rot < 5.0 and trans < 2.0
+    with pytest.raises(ConfigError, match="check_every"):
+        PoseTracker(estimator, check_every=-1)
+
+
 def test_without_detections_objects_follow_their_own_masks(frames, estimator):
     tracker = PoseTracker(estimator, detect_every=3)
     track_of: dict[int, set[int]] = {}

@@ -69,6 +69,8 @@ from priorpose.checks import check_known_keys
 from priorpose.core.detection import Detection
 from priorpose.core.frame import RGBDFrame
 from priorpose.core.pose import ObjectPose, PoseStatus
+from priorpose.core.pose_error import pose_error
+from priorpose.core.symmetry import is_y_symmetric
 from priorpose.errors import ConfigError, InvalidInputError, TrackingError
 from priorpose.estimator.estimator import PoseEstimator, _plausible, _pose_problem
 from priorpose.refine.align import AlignConfig, AlignRefiner
@@ -123,6 +125,14 @@ class TrackerConfig:
             moved) or ``"constant_velocity"`` (the last pose moved by the last frame-to-frame
             motion first); static measured better on the rendered sequences
             (docs/tracking.md).
+        check_every: every ``check_every``-th frame the backend alone (the network, without
+            the refiner) re-estimates the tracked objects, and one whose rotation it puts more
+            than ``check_max_deg`` from the tracked pose is re-estimated by the full estimator,
+            whose pose replaces the tracked one: the shape registration cannot see an object
+            turn about a near-symmetry axis (a mug's body) and would keep its yaw while the
+            camera moves round it; 0: no checks.
+        check_max_deg: the disagreement (degrees; between the y axes for y-symmetric
+            categories) that triggers that re-estimate.
         smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
             by slerp, translation linearly); 0 returns the refined pose as it is.
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
@@ -145,6 +155,8 @@ class TrackerConfig:
     box_margin_m: float = 0.01
     min_height_m: float = 0.006
     motion: str = "static"
+    check_every: int = 0
+    check_max_deg: float = 15.0
     smoothing: float = 0.0
     size: str = "track"
 
@@ -155,7 +167,7 @@ class TrackerConfig:
                 raise ConfigError(f"tracker {key} must be an integer >= 1, got {v!r}")
         for key in ("min_iou", "max_centre_distance", "min_centre_distance_m",
                     "search_width_deg", "max_score_drop", "box_margin", "box_margin_m",
-                    "min_height_m"):
+                    "min_height_m", "check_max_deg"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ConfigError(f"tracker {key} must be a number >= 0, got {v!r}")
@@ -167,6 +179,9 @@ class TrackerConfig:
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
                 raise ConfigError(f"tracker {key} must be in [0, 1), got {v!r}")
+        v = self.check_every
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ConfigError(f"tracker check_every must be an integer >= 0, got {v!r}")
         if self.motion not in _MOTIONS:
             raise ConfigError(f"tracker motion {self.motion!r} is not valid. Valid: "
                               f"{list(_MOTIONS)}")
@@ -450,9 +465,15 @@ class PoseTracker:
         redetect: list[tuple[_Job, ObjectPose | None]] = [
             (j, None) for j in jobs if j.track.last_frame != self.frame_index - 1]
         if tracked:
-            for job, pose, centre in zip(tracked, *self._refine_tracked(frame, tracked, hyps)):
+            refined, centres = self._refine_tracked(frame, tracked, hyps)
+            check = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
+            disagree = self._disagrees(frame, tracked, refined) if check else [False] * len(
+                tracked)
+            for job, pose, centre, off in zip(tracked, refined, centres, disagree):
                 fit, ref = _fit_score(pose), job.track.reference_score
-                if fit is None or fit < cfg.min_score or (
+                if off:  # the network turned it elsewhere: a fresh estimate replaces it
+                    redetect.append((job, None))
+                elif fit is None or fit < cfg.min_score or (
                         ref is not None and fit < ref - cfg.max_score_drop):
                     redetect.append((job, pose if pose.ok else None))
                 else:
@@ -696,6 +717,37 @@ class PoseTracker:
                                                  "refine_error": "invalid refined pose"})
             poses[j] = _plausible(pose, batch.priors[n])
         return poses, centres
+
+    def _disagrees(self, frame: RGBDFrame, jobs: list[_Job], poses: list[ObjectPose]
+                   ) -> list[bool]:
+        """Per job: the backend alone puts its object more than ``check_max_deg`` from its
+        refined pose (False where either pose is not ok or the backend fails)."""
+        est = self.estimator
+        out = [False] * len(jobs)
+        items = [j for j, p in enumerate(poses) if p.ok]
+        dets, obs = [], []
+        for j in list(items):
+            det = Detection(jobs[j].mask, jobs[j].track.category, jobs[j].score)
+            o = est.observe(frame, det)
+            if o is None:
+                items.remove(j)
+                continue
+            dets.append(det)
+            obs.append(o)
+        if not items:
+            return out
+        cats = [jobs[j].track.category for j in items]
+        batch = ObservationBatch(frame, dets, obs, cats, [est.priors[c] for c in cats])
+        try:
+            network = est._run_backend(batch)
+        except Exception:  # no second opinion this frame; the tracked poses stand
+            return out
+        for n, j in enumerate(items):
+            q = network[n]
+            if q.ok:
+                e = pose_error(q, poses[j], is_y_symmetric(cats[n]))
+                out[j] = bool(e.rotation_deg > self.config.check_max_deg)
+        return out
 
     def _accept(self, job: _Job, pose: ObjectPose, mode: str, frame: RGBDFrame,
                 hyps: dict[int, ObjectPose], centre: np.ndarray | None) -> TrackedObject:
