@@ -1,15 +1,21 @@
 """Declarative shape and value checks for array arguments.
 
 ``check_shape(x, "N 3", name="points")`` validates a numpy array or torch tensor against a
-space-separated pattern. Symbols bind across calls that share a ``dims`` dict, so the same
-``N`` must agree between arguments::
+space-separated pattern, and optionally its kind of dtype (``dtype="float"``, ``"int"``,
+``"bool"``). Symbols bind across calls that share a ``dims`` dict, so the same ``N`` must
+agree between arguments, whether they are arrays or tensors::
 
     >>> import numpy as np
+    >>> import torch
     >>> dims = {}
     >>> check_shape(np.zeros((5, 3)), "N 3", name="points", dims=dims)
-    >>> check_shape(np.zeros((5,)), "N", name="scores", dims=dims)
+    >>> check_shape(torch.zeros(5, dtype=torch.int64), "N", name="ids", dims=dims, dtype="int")
     >>> dims["N"]
     5
+    >>> check_shape(torch.zeros(4), "N", name="scores", dims=dims)
+    Traceback (most recent call last):
+    ...
+    priorpose.errors.ShapeError: scores must have shape (N) with N=5, got (4,)
 """
 
 from __future__ import annotations
@@ -26,19 +32,46 @@ __all__ = ["check_shape", "check_finite", "check_known_keys", "coerce_scalar",
 T = TypeVar("T")
 
 
-def check_shape(x: Any, pattern: str, *, name: str, dims: dict[str, int] | None = None) -> None:
-    """Raise :class:`ShapeError` unless ``x.shape`` matches ``pattern``.
+#: the dtype kinds :func:`check_shape` tells apart (numpy's ``dtype.kind`` letters of each)
+_DTYPE_KINDS = {"float": "fc", "int": "iu", "bool": "b"}
+
+
+def _dtype_kind(x: Any) -> str:
+    """``"float"``, ``"int"``, ``"bool"`` or ``"other"`` for a numpy array or torch tensor."""
+    dtype = x.dtype
+    if hasattr(dtype, "is_floating_point"):  # a torch dtype (no ``kind``; torch not imported)
+        if dtype.is_floating_point or dtype.is_complex:
+            return "float"
+        return "bool" if str(dtype) == "torch.bool" else "int"
+    kind = getattr(dtype, "kind", "")
+    return next((k for k, letters in _DTYPE_KINDS.items() if kind and kind in letters), "other")
+
+
+def check_shape(x: Any, pattern: str, *, name: str, dims: dict[str, int] | None = None,
+                dtype: str | None = None) -> None:
+    """Raise :class:`ShapeError` unless ``x.shape`` matches ``pattern`` (and, with ``dtype``,
+    :class:`InvalidInputError` unless its dtype is of that kind).
 
     Args:
-        x: a numpy array or torch tensor.
+        x: a numpy array or torch tensor (sizes are read as Python ints, so this also runs
+            while a network is traced or exported with fixed shapes).
         pattern: space-separated dimensions; integers are exact, ``*`` matches one dimension of
             any size, other tokens are symbols bound on first use.
         name: the argument's name, used in the message.
         dims: symbol bindings shared between checks (updated in place).
+        dtype: None (any), ``"float"`` (floating point of any width), ``"int"`` (signed or
+            unsigned integers) or ``"bool"``.
     """
     shape = getattr(x, "shape", None)
     if shape is None:
         raise ShapeError(f"{name} must be an array with shape ({pattern}), got {type(x).__name__}")
+    if dtype is not None:
+        if dtype not in _DTYPE_KINDS:
+            raise InvalidInputError(f"dtype kind {dtype!r} is not valid. Valid: "
+                                    f"{list(_DTYPE_KINDS)}")
+        if _dtype_kind(x) != dtype:
+            raise InvalidInputError(f"{name} must have {'an' if dtype == 'int' else 'a'} "
+                                    f"{dtype} dtype, got {x.dtype}")
     tokens = pattern.split()
     if len(shape) != len(tokens):
         raise ShapeError(f"{name} must have shape ({pattern}), got {tuple(shape)}")

@@ -98,9 +98,9 @@ def run_demo(out_dir: str | Path = "outputs/demo", seed: int = 15,
     overlay = draw_poses(frame.color, frame.intrinsics, poses, gt=[_gt_pose(o) for o in gts])
     files.append(out / "overlay.png")
     Image.fromarray(overlay).save(files[-1])
-    models = [p.extras.get("model_points", est.priors[p.category].points if p.category in est.priors
-                           else None) for p in poses]
-    sources = [f"{p.category}: {'reconstruction' if 'model_points' in p.extras else 'prior'}"
+    models = [p.reconstruction.points_nocs if p.reconstruction is not None else
+              est.priors[p.category].points if p.category in est.priors else None for p in poses]
+    sources = [f"{p.category}: {'reconstruction' if p.reconstruction is not None else 'prior'}"
                for p in poses]
     files.append(out / "shapes.png")
     Image.fromarray(draw_model_points(frame.color, frame.intrinsics, poses, models,

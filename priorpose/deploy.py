@@ -36,6 +36,7 @@ from priorpose.models.export import (
     load_torchscript,
     read_export_info,
 )
+from priorpose.models.io import NetInputs
 from priorpose.timing import mean_seconds
 
 __all__ = [
@@ -190,21 +191,24 @@ def check_export(backend: NeuralBackend, path: str | Path, batches: Sequence[Obs
     if info.weights_sha256 != weights_fingerprint(backend.net):
         raise CheckpointError(f"{path} was not exported from this model's weights")
     if info.format == "onnx":
-        run = OnnxRuntimeNetwork(path)
+        ort_net = OnnxRuntimeNetwork(path)
+
+        def run(inputs: NetInputs) -> dict[str, Any]:
+            return ort_net(inputs)._asdict()
     else:
         module, _ = load_torchscript(path)
 
-        def run(inputs):
+        def run(inputs: NetInputs) -> dict[str, Any]:
             with torch.no_grad():
-                outs = module(*(inputs[k] for k in info.inputs))
+                outs = module(*(getattr(inputs, k) for k in info.inputs))
             return dict(zip(info.outputs, outs))
 
     diffs: dict[str, float] = {k: 0.0 for k in info.outputs}
     n = 0
     for batch in batches:
-        inputs = {k: v.cpu() for k, v in backend.network_inputs(batch).items()}
+        inputs = backend.network_inputs(batch).to("cpu")
         with torch.no_grad():
-            ref = backend.net.to("cpu")(inputs)
+            ref = backend.net.to("cpu")(inputs)._asdict()
         got = run(inputs)
         for k in info.outputs:
             d = (torch.as_tensor(got[k]).double() - ref[k].double()).abs().max()  # type: ignore[union-attr]

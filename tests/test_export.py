@@ -13,7 +13,7 @@ from priorpose.core import CameraIntrinsics, load_default_priors  # noqa: E402
 from priorpose.deploy import TOLERANCE, check_export, observation_batches, rendered_frames  # noqa: E402
 from priorpose.errors import CheckpointError, ConfigError  # noqa: E402
 from priorpose.estimator import EstimatorConfig, PoseEstimator  # noqa: E402
-from priorpose.models import PriorPoseNet  # noqa: E402
+from priorpose.models import NetInputs, NetOutputs, PriorPoseNet  # noqa: E402
 from priorpose.models.export import (  # noqa: E402
     OnnxRuntimeNetwork,
     export_network,
@@ -86,8 +86,9 @@ def test_padding_does_not_change_an_objects_outputs(net, batches, onnx_b3):
     batch = max(batches, key=len)
     together = ort(backend.network_inputs(batch))
     alone = ort(backend.network_inputs(batch.subset([1])))
+    assert isinstance(together, NetOutputs) and together.model is not None
     for k in ("nocs", "rotation", "size"):
-        assert torch.allclose(alone[k][0], together[k][1], atol=1e-5)
+        assert torch.allclose(getattr(alone, k)[0], getattr(together, k)[1], atol=1e-5)
 
 
 def test_torchscript_equals_pytorch_at_any_batch(net, batches, tmp_path):
@@ -108,20 +109,20 @@ def test_onnxruntime_backend_gives_pytorchs_poses(net, batches, onnx_b1):
             np.testing.assert_allclose(b.rotation, a.rotation, atol=TOLERANCE)
             np.testing.assert_allclose(b.translation, a.translation, atol=TOLERANCE)
             np.testing.assert_allclose(b.size, a.size, atol=TOLERANCE)
-            np.testing.assert_allclose(b.extras["model_points"], a.extras["model_points"],
-                                       atol=TOLERANCE)
+            np.testing.assert_allclose(b.reconstruction.points_nocs,
+                                       a.reconstruction.points_nocs, atol=TOLERANCE)
             n += 1
     assert n >= 4
 
 
 def test_routing_given_or_computed_gives_the_same_outputs(net, batches):
     inputs = NeuralBackend(net).network_inputs(batches[0])
-    routing = net.routing(inputs["points"], inputs["prior"])
+    routing = net.routing(inputs.points, inputs.prior)
     again = routing_from_tensors(CFG, routing_tensors(routing))
     with torch.no_grad():
         a, b = net(inputs), net(inputs, again)
-    for k, v in a.items():
-        assert torch.equal(v, b[k]), k
+    for k, x, y in zip(NetOutputs._fields, a, b):
+        assert torch.equal(x, y), k
 
 
 def test_noprior_routing_has_no_prior_seeds():
@@ -129,13 +130,14 @@ def test_noprior_routing_has_no_prior_seeds():
     names = routing_names(cfg)
     assert "seed_prior" not in names and "seed_obs" in names
     net = PriorPoseNet(cfg).eval()
-    x = {"points": torch.randn(2, cfg.n_obs, 3) * 0.05 + torch.tensor([0, 0, 0.7]),
-         "crop": torch.rand(2, 3, 32, 32), "crop_index": torch.randint(0, 32 * 32, (2, cfg.n_obs)),
-         "category_id": torch.tensor([0, 1])}
-    r = net.routing(x["points"])
+    x = NetInputs(points=torch.randn(2, cfg.n_obs, 3) * 0.05 + torch.tensor([0, 0, 0.7]),
+                  crop=torch.rand(2, 3, 32, 32),
+                  crop_index=torch.randint(0, 32 * 32, (2, cfg.n_obs)),
+                  category_id=torch.tensor([0, 1]))
+    r = net.routing(x.points)
     assert set(routing_tensors(r)) == set(names) and r.seeds.seed_prior is None
     with torch.no_grad():
-        assert torch.equal(net(x)["nocs"], net(x, r)["nocs"])
+        assert torch.equal(net(x).nocs, net(x, r).nocs)
 
 
 def test_onnx_file_of_other_weights_is_refused(onnx_b1):

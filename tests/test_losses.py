@@ -110,9 +110,11 @@ def test_camera_consistency_hand_value():
 
 
 def _pred_from_gt(gt):
-    return {"nocs": gt["nocs"] + 0.01, "reliability": torch.full(gt["nocs"].shape[:2], 0.9),
-            "model": gt["model"][:, :32] + 0.01, "rotation": gt["rotation"],
-            "translation": gt["translation"], "size": gt["size"], "points": gt["points"]}
+    from priorpose.models import NetOutputs
+
+    return NetOutputs(nocs=gt.nocs + 0.01, reliability=torch.full(gt.nocs.shape[:2], 0.9),
+                      model=gt.model[:, :32] + 0.01, rotation=gt.rotation,
+                      translation=gt.translation, size=gt.size)
 
 
 def test_total_loss_keys_and_weighting():
@@ -129,8 +131,7 @@ def test_total_loss_keys_and_weighting():
     assert out["rec"] > 0 and out["can"] > 0 and out["cam"] > 0
     off = PriorPoseLoss(LossConfig(use_rec=False, use_can=False, use_cam=False))(pred, gt)
     assert off["rec"] == 0 and off["can"] == 0 and off["cam"] == 0
-    pred["model"] = None  # the noprior variant
-    none = PriorPoseLoss()(pred, gt)
+    none = PriorPoseLoss()(pred._replace(model=None), gt)  # the noprior variant
     assert set(none) == set(LOSS_KEYS) and none["rec"] == 0
 
 

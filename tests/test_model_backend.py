@@ -24,11 +24,11 @@ class _Reg:
 def _batch(categories):
     inputs, _ = make_batch(B=len(categories))
     S = TINY.crop_size
-    obs = [ObjectObservation(points=inputs["points"][i].numpy(), pixels=np.zeros((64, 2), np.int64),
-                             crop=(inputs["crop"][i].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
-                             crop_index=inputs["crop_index"][i].numpy(), window=np.array([0, 0, S, S]),
+    obs = [ObjectObservation(points=inputs.points[i].numpy(), pixels=np.zeros((64, 2), np.int64),
+                             crop=(inputs.crop[i].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
+                             crop_index=inputs.crop_index[i].numpy(), window=np.array([0, 0, S, S]),
                              n_valid=64) for i in range(len(categories))]
-    priors = [CategoryPrior(c, inputs["prior"][0].numpy()) for c in categories]
+    priors = [CategoryPrior(c, inputs.prior[0].numpy()) for c in categories]
     dets = [Detection(mask=np.ones((8, 8), bool), category=c, score=0.8) for c in categories]
     return ObservationBatch(None, dets, obs, list(categories), priors)  # type: ignore[arg-type]
 
@@ -38,11 +38,23 @@ def test_backend_estimates_with_extras(variant):
     torch.manual_seed(0)
     backend = NeuralBackend(PriorPoseNet(TINY.replace(variant=variant)), batch_size=1)
     assert isinstance(backend, Backend)
-    poses = backend.estimate(_batch(["mug", "spoon", "bowl"]))
+    batch = _batch(["mug", "spoon", "bowl"])
+    poses = backend.estimate(batch)
     assert [p.status for p in poses] == [PoseStatus.OK, PoseStatus.UNKNOWN_CATEGORY, PoseStatus.OK]
     p = poses[0]
     assert p.extras["nocs"].shape == (64, 3) and p.extras["reliability"].shape == (64,)
-    assert ("model_points" in p.extras) == (variant != "noprior")
+    assert "model_points" not in p.extras  # the reconstruction is typed, not an extras entry
+    if variant == "noprior":
+        assert p.reconstruction is None
+    else:
+        # the network's own (M, 3) NOCS output, unchanged, for the refiners and the viewer
+        net = backend.net
+        x = backend.network_inputs(batch.subset([0]))
+        with torch.no_grad():
+            model = net(x).model[0].numpy()
+        assert p.reconstruction.source == "priorpose" and p.reconstruction.n_points == 32
+        np.testing.assert_array_equal(p.reconstruction.points_nocs, model)
+        assert "reconstruction=32 pts" in repr(p)
     u = p.extras["umeyama_pose"]
     assert np.asarray(u["rotation"]).shape == (3, 3) and len(u["translation"]) == 3
     assert p.score == pytest.approx(0.8)

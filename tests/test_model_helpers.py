@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from priorpose.models import ModelConfig
+from priorpose.models import ModelConfig, NetInputs, Targets
 
 TINY = ModelConfig(
     d_model=32, n_blocks=2, n_heads=4, n_obs_seeds=16, n_prior_seeds=8, knn_k=4, n_obs=64,
@@ -25,7 +25,7 @@ def random_rotation(B: int, gen: torch.Generator) -> torch.Tensor:
 
 
 def make_batch(cfg: ModelConfig = TINY, B: int = 2, seed: int = 0, P: int = 128
-               ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+               ) -> tuple[NetInputs, Targets]:
     """(inputs, ground truth) for B random objects: a random canonical cloud, posed."""
     g = torch.Generator().manual_seed(seed)
     N, M, S = cfg.n_obs, cfg.n_prior, cfg.crop_size
@@ -42,12 +42,11 @@ def make_batch(cfg: ModelConfig = TINY, B: int = 2, seed: int = 0, P: int = 128
     points = scale.view(-1, 1, 1) * nocs @ R.transpose(1, 2) + t.unsqueeze(1)
     prior = torch.gather(model, 1, torch.arange(M).expand(B, -1).unsqueeze(-1).expand(-1, -1, 3))
     prior = prior + 0.02 * torch.randn(B, M, 3, generator=g)
-    inputs = {
-        "points": points, "crop": torch.rand(B, 3, S, S, generator=g),
-        "crop_index": torch.randint(0, S * S, (B, N), generator=g), "prior": prior,
-        "category_id": torch.randint(0, 6, (B,), generator=g),
-    }
-    gt = {"rotation": R, "translation": t, "size": size, "scale": scale, "nocs": nocs,
-          "model": model, "sym": torch.zeros(B, dtype=torch.long),
-          "handle_visible": torch.ones(B, dtype=torch.bool), "points": points}
+    crop = torch.rand(B, 3, S, S, generator=g)
+    crop_index = torch.randint(0, S * S, (B, N), generator=g)
+    category_id = torch.randint(0, 6, (B,), generator=g)
+    inputs = NetInputs(points=points, crop=crop, crop_index=crop_index, category_id=category_id,
+                       prior=prior)
+    gt = Targets(rotation=R, translation=t, size=size, nocs=nocs,
+                 sym=torch.zeros(B, dtype=torch.long), points=points, model=model, scale=scale)
     return inputs, gt

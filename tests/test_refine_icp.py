@@ -10,6 +10,7 @@ from priorpose.backends.base import ObservationBatch
 from priorpose.core import CameraIntrinsics, CategoryPrior, Detection, ObjectPose, RGBDFrame
 from priorpose.core.pose import PoseStatus
 from priorpose.core.prior import default_symmetry
+from priorpose.core.reconstruction import Reconstruction
 from priorpose.geometry import (
     closest_rotation_about_y,
     geodesic_angle_deg,
@@ -67,7 +68,7 @@ def scene(category: str = "mug", seed: int = 1, yaw: float = -0.6):
     scale = 0.2
     size = scale * extents / np.linalg.norm(extents)
     pts, model = visible_points(category, seed, R, t, scale)
-    gt = ObjectPose(category, R, t, size, extras={"model_points": model})
+    gt = ObjectPose(category, R, t, size, reconstruction=Reconstruction(model, "test"))
     return gt, pts, model
 
 
@@ -90,15 +91,36 @@ def test_small_perturbation_is_recovered(method):
     assert np.linalg.norm(out.translation - gt.translation) < 0.003
     assert abs(out.scale / gt.scale - 1) < 0.03
     assert info["ms"] > 0
-    assert out.extras["model_points"] is model  # other extras are kept
+    assert out.reconstruction is init.reconstruction  # the reconstruction is kept
+
+
+def test_an_older_backends_extras_model_points_is_read_as_the_reconstruction():
+    """A plugin backend written before ``ObjectPose.reconstruction`` put its shape in
+    ``extras["model_points"]``: the refiner reads it the same way, and refines the same."""
+    gt, pts, model = scene("mug")
+    typed = perturbed(gt)
+    legacy = ObjectPose(typed.category, typed.rotation, typed.translation, typed.size,
+                        extras={"model_points": model.tolist()})
+    assert legacy.reconstruction is not None and legacy.reconstruction.source == "extras"
+    np.testing.assert_array_equal(legacy.reconstruction.points_nocs, model)
+    cfg = IcpRefinerConfig(rotation="auto", with_scale="auto")
+    [a] = IcpRefiner(cfg).refine(make_batch(pts, "mug", model), [typed])
+    [b] = IcpRefiner(cfg).refine(make_batch(pts, "mug", model), [legacy])
+    assert a.extras["refine"]["rotation_mode"] == b.extras["refine"]["rotation_mode"] == "full"
+    np.testing.assert_allclose(b.rotation, a.rotation, atol=1e-9)
+    np.testing.assert_allclose(b.translation, a.translation, atol=1e-9)
+    # a malformed entry is no reconstruction (it never was): the prior is used instead
+    bad = ObjectPose("mug", typed.rotation, typed.translation, typed.size,
+                     extras={"model_points": np.zeros((5, 2))})
+    assert bad.reconstruction is None
 
 
 def test_prior_fallback_scales_to_size():
-    """Without model_points the prior is stretched to the pose's size (here the exact shape, so
-    the full update is asked for; the default restricts it against a prior)."""
+    """Without a reconstruction the prior is stretched to the pose's size (here the exact shape,
+    so the full update is asked for; the default restricts it against a prior)."""
     gt, pts, model = scene("mug")
     init = perturbed(gt, deg=5, dt=0.01, ds=1.05)
-    init = init.replace(extras={})
+    init = init.replace(extras={}, reconstruction=None)
     refiner = IcpRefiner(IcpRefinerConfig(rotation="full", with_scale=True))
     [out] = refiner.refine(make_batch(pts, "mug", model), [init])
     assert out.extras["refine"]["accepted"], out.extras["refine"]
@@ -208,7 +230,8 @@ def other_instance_points(category: str, seed: int) -> np.ndarray:
 def test_against_a_prior_the_y_axis_is_kept(category):
     """Default against a mismatched prior: the input's y axis (table normal) survives exactly."""
     gt, pts, _ = scene(category, seed=3)
-    init = gt.replace(translation=gt.translation + np.array([0.008, -0.004, 0.006]), extras={})
+    init = gt.replace(translation=gt.translation + np.array([0.008, -0.004, 0.006]),
+                      reconstruction=None)
     [out] = IcpRefiner().refine(make_batch(pts, category, other_instance_points(category, 11)), [init])
     info = out.extras["refine"]
     assert info["rotation_mode"] == "none" and info["with_scale"] is False
@@ -233,7 +256,7 @@ def test_about_y_turns_only_about_the_input_y_axis():
 def test_prior_mismatch_tilt_is_not_accepted_by_default():
     """A bowl on its table, the prior another bowl: full ICP tilts it, the default does not."""
     gt, pts, _ = scene("bowl", seed=3)
-    init = gt.replace(extras={})
+    init = gt.replace(reconstruction=None)
     batch = make_batch(pts, "bowl", other_instance_points("bowl", 11))
     [full] = IcpRefiner(IcpRefinerConfig(rotation="full")).refine(batch, [init])
     [out] = IcpRefiner().refine(batch, [init])

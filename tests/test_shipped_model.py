@@ -50,7 +50,7 @@ def test_shipped_model_estimates_unseen_instances(scenes, estimator):
         assert len(poses) == len(gts)
         for o, p in zip(gts, poses):
             assert p.ok and p.category == o.category
-            assert p.extras["model_points"].shape[1] == 3
+            assert p.reconstruction.points_nocs.shape[1] == 3
             sym = is_y_symmetric(o.category, o.handle_visible)
             e = pose_error(p, type(p)(o.category, o.rotation, o.translation, o.size), sym)
             errs.append(e)

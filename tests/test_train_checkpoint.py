@@ -47,9 +47,12 @@ def test_priorpose_net_round_trip_gives_identical_outputs(tmp_path):
     torch.manual_seed(0)
     net = PriorPoseNet(cfg).eval()
     B, N, S = 2, 64, 32
-    batch = {"points": torch.randn(B, N, 3) * 0.05 + torch.tensor([0, 0, 0.6]),
-             "crop": torch.rand(B, 3, S, S), "crop_index": torch.randint(0, S * S, (B, N)),
-             "prior": torch.randn(B, cfg.n_prior, 3) * 0.2, "category_id": torch.tensor([0, 5])}
+    from priorpose.models.io import NetInputs
+
+    batch = NetInputs(points=torch.randn(B, N, 3) * 0.05 + torch.tensor([0, 0, 0.6]),
+                      crop=torch.rand(B, 3, S, S), crop_index=torch.randint(0, S * S, (B, N)),
+                      prior=torch.randn(B, cfg.n_prior, 3) * 0.2,
+                      category_id=torch.tensor([0, 5]))
     save_weights(tmp_path / "m.safetensors", net.state_dict(), {"model": cfg.to_dict()})
     state, stored = load_checkpoint(tmp_path / "m.safetensors")
     torch.manual_seed(99)
@@ -58,7 +61,7 @@ def test_priorpose_net_round_trip_gives_identical_outputs(tmp_path):
     with torch.no_grad():
         a, b = net(batch), again(batch)
     for k in ("nocs", "rotation", "translation", "size", "model"):
-        assert torch.equal(a[k], b[k]), k
+        assert torch.equal(getattr(a, k), getattr(b, k)), k
 
 
 def test_sha_mismatch_names_the_file(tmp_path):

@@ -28,6 +28,11 @@ class ToyNet(nn.Module):
         return {"y": self.net(batch["x"]).squeeze(-1)}
 
 
+def toy_split(batch):
+    """The toy model reads ``x`` and the loss ``y`` from the same batch dict."""
+    return batch, batch
+
+
 def toy_loss(outputs, batch):
     mse = ((outputs["y"] - batch["y"]) ** 2).mean()
     return {"total": mse, "mse": mse}
@@ -61,7 +66,7 @@ def _config(steps=6, every=3, **train):
 
 def _trainer(run_dir, cfg, loss=toy_loss, dist_info=None):
     torch.manual_seed(0)
-    return Trainer(ToyNet(), loss, ToyData(), cfg, run_dir, dist_info=dist_info)
+    return Trainer(ToyNet(), loss, ToyData(), cfg, run_dir, dist_info=dist_info, split=toy_split)
 
 
 def test_lr_schedule_warms_up_then_decays_to_the_floor():
@@ -214,7 +219,7 @@ def _ddp_worker(rank: int, world: int, init_file: str, run_dir: str, out_dir: st
     try:
         torch.manual_seed(rank)  # different initialisations: DDP must broadcast rank 0's
         tr = Trainer(ToyNet(), toy_loss, ToyData(), _config(steps=4, every=2), run_dir,
-                     dist_info=DistInfo(rank, world, rank, True))
+                     dist_info=DistInfo(rank, world, rank, True), split=toy_split)
         tr.fit()
         torch.save(tr.model.state_dict(), f"{out_dir}/rank{rank}.pt")
     finally:

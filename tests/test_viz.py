@@ -118,5 +118,7 @@ def test_object_pose_repr_is_one_short_line():
     assert "\n" not in r and len(r) < 200
     assert r.startswith("ObjectPose('mug', ok, t=(+0.100, +0.000, +0.800) m, size=(0.120, 0.100, 0.090) m")
     assert "angle=22.9°" in r and "score=0.90" in r and "extras=[nocs, model_points]" in r
+    # an older backend's extras["model_points"] is read as the reconstruction
+    assert r.endswith("extras=[nocs, model_points], reconstruction=1024 pts)")
     f = ObjectPose.failure("can", "too_few_points", "12 valid depth pixels")
     assert repr(f) == "ObjectPose('can', too_few_points: 12 valid depth pixels, score=0.00)"

@@ -2,8 +2,9 @@
 
 Each wraps a :class:`~priorpose.models.PriorPoseNet` of the matching variant, loaded from a
 checkpoint (``priorpose.train.checkpoint.load_checkpoint``), and returns, besides the regressed
-pose, the per-point NOCS, the reconstructed canonical points, the reliability and a second
-pose from a reliability-weighted Umeyama fit of the NOCS correspondences.
+pose, the reconstructed canonical points (``ObjectPose.reconstruction``, not for ``noprior``),
+the per-point NOCS and reliability (extras) and a second pose from a reliability-weighted
+Umeyama fit of the NOCS correspondences.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import torch
 
 from priorpose.backends.base import Backend, ObservationBatch
 from priorpose.core.pose import ObjectPose, PoseStatus
+from priorpose.core.reconstruction import Reconstruction
 from priorpose.errors import CheckpointError, ConfigError
 from priorpose.models.export import (
     ONNX_OPSET,
@@ -23,6 +25,7 @@ from priorpose.models.export import (
     export_onnx,
     weights_fingerprint,
 )
+from priorpose.models.io import NetInputs
 from priorpose.models.priorpose_net import PriorPoseNet, get_preset
 from priorpose.models.registry import FAMILIES, create_network, family_of_variant
 from priorpose.models.umeyama import umeyama_batched
@@ -118,46 +121,46 @@ class NeuralBackend(Backend):
                 results[i] = pose
         return [r for r in results if r is not None]
 
-    def network_inputs(self, batch: ObservationBatch) -> dict[str, torch.Tensor]:
-        """The network's inputs for a batch of objects of known categories (on the device):
-        ``points``, ``crop``, ``crop_index``, ``category_id`` and, but for ``noprior``,
-        ``prior`` resampled to ``cfg.n_prior`` points (shapes: :meth:`PriorPoseNet.forward`)."""
+    def network_inputs(self, batch: ObservationBatch) -> NetInputs:
+        """The network's inputs for a batch of objects of known categories (on the device),
+        with the prior resampled to ``cfg.n_prior`` points, None for ``noprior``
+        (:class:`~priorpose.models.io.NetInputs`)."""
         cfg, dev = self.net.cfg, self.device
-        inputs = {
-            "points": torch.as_tensor(batch.points, dtype=torch.float32, device=dev),
-            "crop": torch.as_tensor(batch.crops, device=dev).permute(0, 3, 1, 2).float() / 255.0,
-            "crop_index": torch.as_tensor(batch.crop_index, dtype=torch.long, device=dev),
-            "category_id": torch.tensor([cfg.categories.index(c) for c in batch.categories],
-                                        dtype=torch.long, device=dev),
-        }
+        prior = None
         if cfg.variant != "noprior":
-            inputs["prior"] = torch.as_tensor(
+            prior = torch.as_tensor(
                 np.stack([p.resampled(cfg.n_prior) for p in batch.priors]), dtype=torch.float32,
                 device=dev)
-        return inputs
+        return NetInputs(
+            points=torch.as_tensor(batch.points, dtype=torch.float32, device=dev),
+            crop=torch.as_tensor(batch.crops, device=dev).permute(0, 3, 1, 2).float() / 255.0,
+            crop_index=torch.as_tensor(batch.crop_index, dtype=torch.long, device=dev),
+            category_id=torch.tensor([cfg.categories.index(c) for c in batch.categories],
+                                     dtype=torch.long, device=dev),
+            prior=prior,
+        )
 
     def _run(self, batch: ObservationBatch) -> list[ObjectPose]:
         inputs = self.network_inputs(batch)
-        points = inputs["points"]
         out = self.net(inputs) if self.onnx is None else self.onnx(inputs)
-        fit = umeyama_batched(out["nocs"], points, out["reliability"])
-        canon = out["model"] if out["model"] is not None else out["nocs"]
+        fit = umeyama_batched(out.nocs, inputs.points, out.reliability)
+        canon = out.model if out.model is not None else out.nocs
         extent = canon.amax(1) - canon.amin(1)
         size_u = fit.s.unsqueeze(-1) * extent / extent.norm(dim=-1, keepdim=True).clamp_min(1e-9)
         poses = []
         for b in range(len(batch)):
             extras: dict[str, Any] = {
-                "nocs": out["nocs"][b].cpu().numpy(),
-                "reliability": out["reliability"][b].cpu().numpy(),
+                "nocs": out.nocs[b].cpu().numpy(),
+                "reliability": out.reliability[b].cpu().numpy(),
                 "umeyama_pose": {"rotation": fit.R[b].cpu().tolist(),
                                  "translation": fit.t[b].cpu().tolist(),
                                  "size": size_u[b].cpu().tolist()},
             }
-            if out["model"] is not None:
-                extras["model_points"] = out["model"][b].cpu().numpy()
-            regressed = {"rotation": out["rotation"][b].double().cpu().numpy(),
-                         "translation": out["translation"][b].cpu().numpy(),
-                         "size": out["size"][b].cpu().numpy()}
+            reconstruction = (None if out.model is None
+                              else Reconstruction(out.model[b].cpu().numpy(), self.name))
+            regressed = {"rotation": out.rotation[b].double().cpu().numpy(),
+                         "translation": out.translation[b].cpu().numpy(),
+                         "size": out.size[b].cpu().numpy()}
             extras["regressed_pose"] = {k: v.tolist() for k, v in regressed.items()}
             main = regressed if self.pose_source == "regressor" else {
                 k: np.asarray(v, dtype=np.float64) for k, v in extras["umeyama_pose"].items()}
@@ -165,7 +168,7 @@ class NeuralBackend(Backend):
                 category=batch.categories[b], rotation=main["rotation"],
                 translation=main["translation"], size=main["size"],
                 score=float(batch.detections[b].score) if batch.detections else 1.0,
-                extras=extras))
+                extras=extras, reconstruction=reconstruction))
         return poses
 
 

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from priorpose.checks import check_shape
+from priorpose.core.reconstruction import LEGACY_EXTRAS_KEY, Reconstruction
 from priorpose.errors import InvalidInputError
 
 __all__ = ["PoseStatus", "ObjectPose"]
@@ -49,8 +50,11 @@ class ObjectPose:
         status: :class:`PoseStatus`; the pose fields are only meaningful when ``ok``.
         message: a human-readable reason when the status is not ``ok``.
         extras: backend-specific outputs, e.g. ``"nocs"`` ``(N, 3)`` predicted NOCS of the
-            observed points, ``"model_points"`` ``(M, 3)`` reconstructed canonical points,
-            ``"reliability"`` ``(N,)``, ``"timings_ms"``, ``"refine"``.
+            observed points, ``"reliability"`` ``(N,)``, ``"timings_ms"``, ``"refine"``.
+        reconstruction: the backend's reconstruction of the instance (points in this pose's
+            NOCS frame, :class:`~priorpose.core.reconstruction.Reconstruction`), or None.
+            A pose made without one but with an older backend's ``extras["model_points"]``
+            ``(M, 3)`` reads that entry as its reconstruction (``source="extras"``).
     """
 
     category: str
@@ -61,6 +65,7 @@ class ObjectPose:
     status: PoseStatus = PoseStatus.OK
     message: str = ""
     extras: dict[str, Any] = field(default_factory=dict)
+    reconstruction: Reconstruction | None = None
 
     def __post_init__(self) -> None:
         R = np.asarray(self.rotation, dtype=np.float64)
@@ -73,12 +78,19 @@ class ObjectPose:
         object.__setattr__(self, "translation", t)
         object.__setattr__(self, "size", s)
         object.__setattr__(self, "status", PoseStatus(self.status))
+        if self.reconstruction is None and LEGACY_EXTRAS_KEY in self.extras:
+            object.__setattr__(self, "reconstruction", Reconstruction.from_extras(self.extras))
+        elif self.reconstruction is not None and not isinstance(self.reconstruction,
+                                                                Reconstruction):
+            raise InvalidInputError(f"reconstruction must be a Reconstruction or None, got "
+                                    f"{type(self.reconstruction).__name__}")
         problem = self.problem()
         if problem is not None:
             raise InvalidInputError(problem)
 
     def __repr__(self) -> str:
-        """One line: category, status, t (m), size (m), rotation angle, score, extras' keys.
+        """One line: category, status, t (m), size (m), rotation angle, score, extras' keys and
+        the reconstruction's point count.
 
         >>> ObjectPose("mug", np.eye(3), [0.0, -0.05, 0.7], [0.12, 0.09, 0.1], score=0.9)
         ObjectPose('mug', ok, t=(+0.000, -0.050, +0.700) m, size=(0.120, 0.090, 0.100) m, \
@@ -91,8 +103,10 @@ angle=0.0°, score=0.90)
         s = ", ".join(f"{v:.3f}" for v in self.size)
         angle = np.degrees(np.arccos(np.clip((np.trace(self.rotation) - 1) / 2, -1.0, 1.0)))
         extras = f", extras=[{', '.join(self.extras)}]" if self.extras else ""
+        rec = self.reconstruction
+        shape = f", reconstruction={rec.n_points} pts" if rec is not None else ""
         return (f"ObjectPose({self.category!r}, ok, t=({t}) m, size=({s}) m, angle={angle:.1f}°, "
-                f"score={self.score:.2f}{extras})")
+                f"score={self.score:.2f}{extras}{shape})")
 
     def problem(self) -> str | None:
         """Why this ok pose is not a valid pose (None when it is, or when it is not ok).
@@ -114,9 +128,11 @@ angle=0.0°, score=0.90)
         return None
 
     def copy(self) -> ObjectPose:
-        """A copy whose arrays and extras dict are the copy's own."""
+        """A copy whose arrays, extras dict and reconstruction are the copy's own."""
+        rec = self.reconstruction
         return replace(self, rotation=self.rotation.copy(), translation=self.translation.copy(),
-                       size=self.size.copy(), extras=dict(self.extras))
+                       size=self.size.copy(), extras=dict(self.extras),
+                       reconstruction=None if rec is None else rec.copy())
 
     @classmethod
     def failure(cls, category: str | None, status: PoseStatus, message: str,
@@ -208,7 +224,8 @@ angle=0.0°, score=0.90)
         return replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-serializable summary (extras reduced to their scalar/list-friendly entries)."""
+        """A JSON-serializable summary (extras reduced to their scalar/list-friendly entries;
+        arrays, the reconstruction among them, are left out)."""
         extras = {}
         for k, v in self.extras.items():
             if isinstance(v, (int, float, str, bool)) or v is None:

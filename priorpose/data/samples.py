@@ -241,6 +241,9 @@ class ObjectSampleDataset(Dataset):
     in [0, 1], ``crop_index (N,) i64``, ``category_id () i64``, ``prior (M,3) f32``,
     ``rotation (3,3) f32``, ``translation (3,) f32``, ``size (3,) f32`` m, ``scale () f32``,
     ``nocs (N,3) f32``, ``model (P,3) f32``, ``handle_visible () bool``, ``sym () i64``.
+    The trainer splits a collated batch into the network's inputs and the loss's targets with
+    :func:`priorpose.models.io.split_batch` (the keys are the fields of ``NetInputs`` and
+    ``Targets``).
     """
 
     def __init__(

@@ -69,6 +69,7 @@ from priorpose.checks import check_known_keys
 from priorpose.core.detection import Detection
 from priorpose.core.frame import RGBDFrame
 from priorpose.core.pose import ObjectPose, PoseStatus
+from priorpose.core.reconstruction import Reconstruction
 from priorpose.errors import ConfigError, InvalidInputError, TrackingError
 from priorpose.estimator.estimator import PoseEstimator, _plausible, _pose_problem
 from priorpose.refine.align import AlignConfig, AlignRefiner
@@ -205,7 +206,8 @@ class Track:
             ``pose``), or None.
         reference_score: the running mean of its shape scores.
         sizes: the sizes (m) since its last full estimate, one per frame.
-        model_points: the backend's reconstruction from its last full estimate, or None.
+        reconstruction: the backend's reconstruction from its last full estimate (its points
+            are in the track's NOCS frame, so they follow the pose), or None.
         start_frame: the tracker frame it started in; ``last_frame``: where it was last found.
         missed: looked for and not found this many times in a row.
     """
@@ -218,7 +220,7 @@ class Track:
     plane: SupportPlane | None
     reference_score: float | None
     sizes: list[np.ndarray]
-    model_points: np.ndarray | None
+    reconstruction: Reconstruction | None
     start_frame: int
     last_frame: int
     missed: int = 0
@@ -531,10 +533,8 @@ class PoseTracker:
             dt = t - dR @ tr.previous.translation
             R, t = dR @ R, dR @ t + dt
         size = np.mean(tr.sizes, axis=0) if self.config.size == "track" else tr.pose.size
-        extras: dict[str, Any] = {}
-        if tr.model_points is not None:
-            extras["model_points"] = tr.model_points
-        return ObjectPose(tr.category, R, t, size, tr.pose.score, extras=extras)
+        return ObjectPose(tr.category, R, t, size, tr.pose.score,
+                          reconstruction=tr.reconstruction)
 
     def _associate(self, frame: RGBDFrame, live: list[Track], hyps: dict[int, ObjectPose],
                    detections: list[Detection]
@@ -712,8 +712,7 @@ class PoseTracker:
         else:  # a full estimate: the size and the reconstruction start again from it
             tr.sizes = [pose.size.copy()]
             size = pose.size
-            mp = pose.extras.get("model_points")
-            tr.model_points = None if mp is None else np.asarray(mp)
+            tr.reconstruction = pose.reconstruction
         R, t = pose.rotation, pose.translation
         if mode == "tracked" and cfg.smoothing > 0:
             a = cfg.smoothing
@@ -735,11 +734,10 @@ class PoseTracker:
 
     def _start(self, pose: ObjectPose, mask: np.ndarray, frame: RGBDFrame) -> Track:
         centre = _box_and_centre(frame, mask)[1]
-        mp = pose.extras.get("model_points")
         tr = Track(self._next_id, pose.category, pose, None,
                    pose.translation.copy() if centre is None else centre,
                    _plane_in_object(pose.extras.get("support_plane"), pose), _fit_score(pose),
-                   [pose.size.copy()], None if mp is None else np.asarray(mp),
+                   [pose.size.copy()], pose.reconstruction,
                    self.frame_index, self.frame_index)
         self._next_id += 1
         self.tracks.append(tr)

@@ -23,22 +23,23 @@ __all__ = ["TOKENS", "TRAIN_SETTINGS", "bench_model", "bench_fusion", "bench_tra
 TOKENS = (768, 1536, 3072, 6144)
 
 
-def _targets(batch: dict[str, Any], B: int, gen: Any) -> dict[str, Any]:
+def _targets(inputs: Any, gen: Any) -> Any:
+    """Random ground truth (:class:`~priorpose.models.io.Targets`) for ``inputs``."""
     import numpy as np
     import torch
 
     from priorpose.geometry.rotations import random_rotation
+    from priorpose.models.io import Targets
 
     rng = np.random.default_rng(0)
+    B, N = inputs.points.shape[:2]
     R = torch.stack([torch.as_tensor(random_rotation(rng), dtype=torch.float32)
                      for _ in range(B)])
-    N, M = batch["points"].shape[1], batch["prior"].shape[1]
     size = torch.rand(B, 3, generator=gen) * 0.2 + 0.05
-    return {"rotation": R, "translation": batch["points"].mean(1), "size": size,
-            "scale": size.norm(dim=1), "nocs": torch.rand(B, N, 3, generator=gen) - 0.5,
-            "model": torch.rand(B, 1024, 3, generator=gen) - 0.5,
-            "handle_visible": torch.ones(B, dtype=torch.bool),
-            "sym": torch.zeros(B, dtype=torch.long), "_M": M}
+    return Targets(rotation=R, translation=inputs.points.mean(1), size=size,
+                   nocs=torch.rand(B, N, 3, generator=gen) - 0.5,
+                   sym=torch.zeros(B, dtype=torch.long), points=inputs.points,
+                   model=torch.rand(B, 1024, 3, generator=gen) - 0.5, scale=size.norm(dim=1))
 
 
 def bench_model(presets: list[str], repeats: int = 3, train_steps: int = 3) -> list[dict]:
@@ -61,13 +62,12 @@ def bench_model(presets: list[str], repeats: int = 3, train_steps: int = 3) -> l
             t1 = mean_seconds(lambda b=b1, net=net: net(b), repeats)
             t8 = mean_seconds(lambda b=b8, net=net: net(b), repeats)
         loss = PriorPoseLoss(LossConfig())
-        tb = {**b8, **_targets(b8, 8, gen)}
-        tb.pop("_M")
+        targets = _targets(b8, gen)
         opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
         net.train()
 
-        def step(net=net, tb=tb, opt=opt, loss=loss):
-            out = loss(net(tb), tb)["total"]
+        def step(net=net, x=b8, targets=targets, opt=opt, loss=loss):
+            out = loss(net(x), targets)["total"]
             opt.zero_grad()
             out.backward()
             opt.step()

@@ -15,6 +15,7 @@ from priorpose.losses.chamfer import chamfer_squared
 from priorpose.losses.consistency import camera_consistency, canonical_consistency
 from priorpose.losses.nocs import nocs_loss
 from priorpose.losses.pose import pose_loss
+from priorpose.models.io import NetOutputs, Targets
 
 __all__ = ["LossConfig", "PriorPoseLoss", "LOSS_KEYS"]
 
@@ -70,46 +71,48 @@ class LossConfig:
 
 
 class PriorPoseLoss(nn.Module):
-    """``forward(pred, gt) -> dict`` of named scalar tensors (:data:`LOSS_KEYS`).
+    """``forward(outputs, targets) -> dict`` of named scalar tensors (:data:`LOSS_KEYS`).
 
-    ``pred`` is the output of :class:`~priorpose.models.PriorPoseNet` (with ``model`` None for
-    the ``noprior`` variant, which disables rec/can/cam) plus the ``points`` it was given;
-    ``gt`` has ``rotation (B,3,3)``, ``translation (B,3)``, ``size (B,3)``, ``scale (B,)``,
-    ``nocs (B,N,3)``, ``model (B,P,3)``, ``sym (B,)`` (``points (B,N,3)`` is read from ``gt``
-    when ``pred`` lacks it).
+    ``outputs`` is what :class:`~priorpose.models.PriorPoseNet` returns
+    (:class:`~priorpose.models.io.NetOutputs`, with ``model`` None for the ``noprior``
+    variant, which disables rec/can/cam); ``targets`` the batch's ground truth
+    (:class:`~priorpose.models.io.Targets`, including the observed ``points`` that ``L_cam``
+    compares to). Both are checked against their documented shapes, with ``B`` and ``N``
+    bound across them.
     """
 
     def __init__(self, cfg: LossConfig | None = None):
         super().__init__()
         self.cfg = cfg or LossConfig()
 
-    def forward(self, pred: dict[str, Any], gt: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def forward(self, outputs: NetOutputs, targets: Targets) -> dict[str, torch.Tensor]:
         c = self.cfg
-        for key in ("rotation", "translation", "size", "nocs", "sym"):
-            if key not in gt:
-                raise InvalidInputError(f"ground truth lacks {key!r}; it has {sorted(gt)}")
-        n = nocs_loss(pred["nocs"], gt["nocs"], pred["reliability"], c.nocs_beta, c.tau_rel)
-        p = pose_loss(pred["rotation"], pred["translation"], pred["size"], gt["rotation"],
-                      gt["translation"], gt["size"], gt["sym"])
+        if not isinstance(outputs, NetOutputs) or not isinstance(targets, Targets):
+            raise InvalidInputError(
+                f"PriorPoseLoss takes (NetOutputs, Targets) (priorpose.models.io), got "
+                f"({type(outputs).__name__}, {type(targets).__name__})")
+        targets.check(outputs.check())
+        pred, gt = outputs, targets
+        n = nocs_loss(pred.nocs, gt.nocs, pred.reliability, c.nocs_beta, c.tau_rel)
+        p = pose_loss(pred.rotation, pred.translation, pred.size, gt.rotation, gt.translation,
+                      gt.size, gt.sym)
         pose = c.w_rotation * p.rotation + c.w_translation * p.translation + c.w_size * p.size
-        zero = pred["nocs"].new_zeros(())
+        zero = pred.nocs.new_zeros(())
         rec = can = cam = zero
-        model = pred.get("model")
+        model = pred.model
         if model is not None and (c.use_rec or c.use_can or c.use_cam):
-            if "model" not in gt:
-                raise InvalidInputError("ground truth lacks 'model' needed by rec/can/cam")
+            if gt.model is None:
+                raise InvalidInputError("targets.model is None; the rec/can/cam terms need the "
+                                        "ground-truth model (or turn them off: loss.use_rec, "
+                                        "use_can, use_cam)")
             if c.use_rec:
-                rec = chamfer_squared(model, gt["model"])
+                rec = chamfer_squared(model, gt.model)
             if c.use_can:
-                can = canonical_consistency(pred["nocs"], model, gt["model"], c.tau_can)
+                can = canonical_consistency(pred.nocs, model, gt.model, c.tau_can)
             if c.use_cam:
-                points = pred.get("points", gt.get("points"))
-                if points is None:
-                    raise InvalidInputError("L_cam needs 'points' in pred or gt")
-                scale = gt["scale"] if "scale" in gt else gt["size"].norm(dim=-1)
-                cam = camera_consistency(points, model, pred["rotation"], pred["translation"],
-                                         pred["size"], gt["rotation"], gt["translation"], scale,
-                                         gt["model"], c.tau_cam, c.cam_normalize)
+                cam = camera_consistency(gt.points, model, pred.rotation, pred.translation,
+                                         pred.size, gt.rotation, gt.translation, gt.norm_scale,
+                                         gt.model, c.tau_cam, c.cam_normalize)
         total = (c.w_nocs * n.nocs + c.w_reliability * n.reliability + c.w_pose * pose
                  + c.w_rec * rec + c.w_can * can + c.w_cam * cam)
         return {"nocs": n.nocs, "reliability": n.reliability, "rotation": p.rotation,

@@ -1,7 +1,8 @@
 """The PriorPose network and its parts (pure torch, CPU-friendly).
 
-``PriorPoseNet(ModelConfig)``; named models (``priorpose.cpu-small-v5``) and architectures in
-:mod:`~priorpose.models.registry`; fusion in
+``PriorPoseNet(ModelConfig)`` maps :class:`~priorpose.models.io.NetInputs` to
+:class:`~priorpose.models.io.NetOutputs` (training ground truth: ``Targets``); named models
+(``priorpose.cpu-small-v5``) and architectures in :mod:`~priorpose.models.registry`; fusion in
 :mod:`~priorpose.models.transformer`, point ops in :mod:`~priorpose.models.ops`; ONNX and
 TorchScript export in :mod:`~priorpose.models.export`.
 """
@@ -15,6 +16,7 @@ from priorpose.models.image_encoders import (
     register_builtin_image_encoders,
     sample_point_features,
 )
+from priorpose.models.io import NetInputs, NetOutputs, Targets, split_batch
 from priorpose.models.pointnet2 import PointNet2Encoder
 from priorpose.models.priorpose_net import (
     PRESETS,
@@ -51,15 +53,19 @@ __all__ = [
     "Dinov2Encoder",
     "ImageEncoder",
     "ModelConfig",
+    "NetInputs",
+    "NetOutputs",
     "NetRouting",
     "PointNet2Encoder",
     "PriorPoseNet",
     "SeededTransformer",
+    "Targets",
     "build_image_encoder",
     "get_preset",
     "network_routing",
     "register_builtin_image_encoders",
     "rotation_6d_to_matrix",
     "sample_point_features",
+    "split_batch",
     "umeyama_batched",
 ]

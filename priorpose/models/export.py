@@ -14,8 +14,11 @@ PyTorch's code (:func:`~priorpose.models.priorpose_net.network_routing`, paramet
 to float rounding (below ``1e-4``; docs/deploy.md). The ``serial`` variant's second pass routes
 on the network's own output, so that one stays inside the graph.
 
-Convention: the boundary is positional tensors, in this order (``B`` objects, ``N =
-cfg.n_obs`` points, ``M = cfg.n_prior`` prior points, ``S = cfg.crop_size``):
+Convention: a graph file's boundary is positional tensors: the fields of
+:class:`~priorpose.models.io.NetInputs` in, those of :class:`~priorpose.models.io.NetOutputs`
+out, in their declaration order (``B`` objects, ``N = cfg.n_obs`` points, ``M = cfg.n_prior``
+prior points, ``S = cfg.crop_size``); :class:`NetworkBoundary` is the thin wrapper between
+the two:
 
 ======================  ===============  ===========================================
 input                   shape, dtype     meaning
@@ -30,7 +33,8 @@ input                   shape, dtype     meaning
 then, ONNX only, the routing tensors of :func:`routing_names` (:func:`routing_tensors`).
 Outputs: ``nocs`` (B, N, 3), ``reliability`` (B, N) in [0, 1], ``model`` (B, M, 3) NOCS (not
 for ``noprior``), ``rotation`` (B, 3, 3) NOCS to camera, ``translation`` (B, 3) m, ``size``
-(B, 3) m: :meth:`PriorPoseNet.forward`'s outputs, unchanged. ONNX graphs have a fixed batch
+(B, 3) m: :meth:`PriorPoseNet.forward`'s outputs, unchanged. :class:`OnnxRuntimeNetwork` takes
+and returns the typed records again, so it is called like the network. ONNX graphs have a fixed batch
 ``B`` (the ``batch_size`` of :func:`export_onnx`; :class:`OnnxRuntimeNetwork` splits and pads
 other batches); TorchScript files take any ``B``. ONNX drops an input the graph does not read.
 """
@@ -50,6 +54,7 @@ import torch
 from torch import nn
 
 from priorpose.errors import CheckpointError, ConfigError, InvalidInputError, ShapeError
+from priorpose.models.io import NetInputs, NetOutputs
 from priorpose.models.pointnet2 import GeometryRouting
 from priorpose.models.priorpose_net import ModelConfig, NetRouting, PriorPoseNet, network_routing
 from priorpose.models.transformer import SeedRouting
@@ -75,8 +80,10 @@ __all__ = [
     "load_torchscript",
 ]
 
-INPUT_NAMES = ("points", "crop", "crop_index", "category_id", "prior")
-OUTPUT_NAMES = ("nocs", "reliability", "model", "rotation", "translation", "size")
+#: the graph inputs before the routing: :class:`NetInputs`' fields, in order
+INPUT_NAMES: tuple[str, ...] = NetInputs._fields
+#: the graph outputs: :class:`NetOutputs`' fields, in order
+OUTPUT_NAMES: tuple[str, ...] = NetOutputs._fields
 #: ONNX opset of the exported graphs (onnxruntime >= 1.14 runs it).
 ONNX_OPSET = 18
 EXPORT_FORMATS = ("onnx", "torchscript")
@@ -132,19 +139,32 @@ def routing_from_tensors(cfg: ModelConfig, tensors: Mapping[str, torch.Tensor]) 
 
 
 def example_inputs(cfg: ModelConfig, batch: int = 1, seed: int = 0,
-                   generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+                   generator: torch.Generator | None = None) -> NetInputs:
     """Random network inputs of the config's sizes (tracing, exporting, timing).
 
     ``points`` is a 5 cm Gaussian blob 0.7 m in front of the camera; the other inputs are
-    uniform over their ranges. Deterministic for a ``seed``, or drawn from ``generator``.
+    uniform over their ranges (a prior even for ``noprior``, which ignores it). Deterministic
+    for a ``seed``, or drawn from ``generator``.
     """
     gen = generator if generator is not None else torch.Generator().manual_seed(seed)
     N, M, S = cfg.n_obs, cfg.n_prior, cfg.crop_size
     pts = torch.randn(batch, N, 3, generator=gen) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
-    return {"points": pts, "crop": torch.rand(batch, 3, S, S, generator=gen),
-            "crop_index": torch.randint(0, S * S, (batch, N), generator=gen),
-            "prior": torch.randn(batch, M, 3, generator=gen) * 0.2,
-            "category_id": torch.randint(0, len(cfg.categories), (batch,), generator=gen)}
+    crop = torch.rand(batch, 3, S, S, generator=gen)
+    crop_index = torch.randint(0, S * S, (batch, N), generator=gen)
+    prior = torch.randn(batch, M, 3, generator=gen) * 0.2
+    category_id = torch.randint(0, len(cfg.categories), (batch,), generator=gen)
+    return NetInputs(pts, crop, crop_index, category_id, prior)
+
+
+def _boundary_tensors(net: PriorPoseNet, x: NetInputs, routing_inputs: bool
+                      ) -> tuple[torch.Tensor, ...]:
+    """``x`` (and, with ``routing_inputs``, its routing) as :class:`NetworkBoundary`'s
+    positional inputs."""
+    named: dict[str, Any] = x._asdict()
+    if routing_inputs:
+        named.update(routing_tensors(network_routing(net.cfg, x.points, x.prior)))
+    ins = boundary_names(net.cfg)[0] + (routing_names(net.cfg) if routing_inputs else ())
+    return tuple(named[k] for k in ins)
 
 
 class NetworkBoundary(nn.Module):
@@ -166,8 +186,8 @@ class NetworkBoundary(nn.Module):
     def forward(self, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:
         named = dict(zip(self.input_names, tensors))
         routing = routing_from_tensors(self.net.cfg, named) if self.routing_inputs else None
-        out = self.net(named, routing)
-        return tuple(out[k] for k in self.output_names)  # type: ignore[misc]
+        out = self.net(NetInputs(**{k: named[k] for k in INPUT_NAMES if k in named}), routing)
+        return tuple(getattr(out, k) for k in self.output_names)
 
 
 def weights_fingerprint(net: nn.Module) -> str:
@@ -292,9 +312,7 @@ def export_onnx(net: PriorPoseNet, path: str | Path, batch_size: int = 1) -> Pat
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     wrapper = NetworkBoundary(net, routing_inputs=True).eval()
-    x = example_inputs(net.cfg, batch_size)
-    x.update(routing_tensors(network_routing(net.cfg, x["points"], x.get("prior"))))
-    args = tuple(x[k] for k in wrapper.input_names)
+    args = _boundary_tensors(net, example_inputs(net.cfg, batch_size), routing_inputs=True)
     loggers = [logging.getLogger(n) for n in ("torch.onnx", "torch.export", "torch._export")]
     levels = [lg.level for lg in loggers]
     for lg in loggers:  # the exporter logs a line per missing optional package and per step
@@ -328,8 +346,7 @@ def export_torchscript(net: PriorPoseNet, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     wrapper = NetworkBoundary(net).eval()
-    x = example_inputs(net.cfg, 2)
-    args = tuple(x[k] for k in wrapper.input_names)
+    args = _boundary_tensors(net, example_inputs(net.cfg, 2), routing_inputs=False)
     import warnings
 
     with torch.no_grad(), warnings.catch_warnings():
@@ -391,8 +408,8 @@ def _is_zip(path: Path) -> bool:
 class OnnxRuntimeNetwork:
     """An exported ONNX network run by onnxruntime, called like :class:`PriorPoseNet`.
 
-    ``net(batch)`` takes the dict of tensors :meth:`PriorPoseNet.forward` takes and returns
-    the same dict of CPU tensors. The routing is computed by PyTorch
+    ``net(inputs)`` takes the :class:`NetInputs` :meth:`PriorPoseNet.forward` takes and
+    returns its :class:`NetOutputs`, as CPU tensors. The routing is computed by PyTorch
     (:func:`~priorpose.models.priorpose_net.network_routing`) and fed to the graph. Batches
     of another size than the graph's are split into chunks of the graph's batch, the last one
     padded by repeating its last object (objects never interact in the network, so padding
@@ -429,13 +446,15 @@ class OnnxRuntimeNetwork:
         """The graph's fixed batch."""
         return int(self.info.batch_size)  # type: ignore[arg-type]
 
-    def __call__(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor | None]:
+    def __call__(self, inputs: NetInputs) -> NetOutputs:
         cfg, G = self.cfg, self.batch_size
+        if not isinstance(inputs, NetInputs):
+            raise InvalidInputError(f"the exported network takes a NetInputs "
+                                    f"(priorpose.models.io), got {type(inputs).__name__}")
         names = boundary_names(cfg)[0]
-        missing = [k for k in names if k not in batch]
-        if missing:
-            raise InvalidInputError(f"batch lacks {missing}; it has {sorted(batch)}")
-        x = {k: batch[k].detach().cpu() for k in names}
+        if "prior" in names and inputs.prior is None:
+            raise InvalidInputError(f"variant {cfg.variant!r} needs inputs.prior")
+        x = {k: getattr(inputs, k).detach().cpu() for k in names}
         B = len(x["points"])
         S = cfg.crop_size
         want = {"points": (B, cfg.n_obs, 3), "crop": (B, 3, S, S), "crop_index": (B, cfg.n_obs),
@@ -465,7 +484,7 @@ class OnnxRuntimeNetwork:
             name: torch.from_numpy(np.concatenate([c[i] for c in chunks]))
             for i, name in enumerate(self._outputs)}
         outs.setdefault("model", None)
-        return outs
+        return NetOutputs(**outs)
 
 
 def load_torchscript(path: str | Path) -> tuple[torch.jit.ScriptModule, ExportInfo]:

@@ -1,7 +1,8 @@
 """The PriorPose network: tokens, fusion, heads; its config and named presets.
 
-Convention: inputs are camera-frame points in metres and an NOCS prior; outputs follow
-``p_cam = ||s|| R p_nocs + t`` (see :mod:`priorpose.core.pose`). Internally the observed points
+Convention: the network takes :class:`~priorpose.models.io.NetInputs` (camera-frame points in
+metres, a crop, an NOCS prior) and returns :class:`~priorpose.models.io.NetOutputs`, whose pose
+follows ``p_cam = ||s|| R p_nocs + t`` (see :mod:`priorpose.core.pose`). Internally the observed points
 are centred on their mean ``c`` and divided by a robust radius ``rho`` (a quantile of the
 distances to ``c``); translation is predicted as ``t = c + rho t_n`` and size as ``s = rho s_n``,
 so the network sees the same numbers at any distance and object size.
@@ -17,9 +18,10 @@ import torch
 from torch import nn
 
 from priorpose.checks import check_known_keys
-from priorpose.errors import ConfigError, InvalidInputError, ShapeError, UnknownNameError
+from priorpose.errors import ConfigError, InvalidInputError, UnknownNameError
 from priorpose.models.heads import DeformationHead, NocsHead, PoseRegressor
 from priorpose.models.image_encoders import ImageEncoder, build_image_encoder
+from priorpose.models.io import NetInputs, NetOutputs
 from priorpose.models.pointnet2 import GeometryRouting, PointNet2Encoder, geometry_routing
 from priorpose.models.tokens import ObservationTokenizer, PriorTokenizer
 from priorpose.models.transformer import (
@@ -268,44 +270,44 @@ class PriorPoseNet(nn.Module):
         """:func:`network_routing` of this network's config."""
         return network_routing(self.cfg, points, prior)
 
-    def forward(self, batch: dict[str, torch.Tensor], routing: NetRouting | None = None
-                ) -> dict[str, torch.Tensor | None]:
+    def forward(self, inputs: NetInputs, routing: NetRouting | None = None) -> NetOutputs:
         """Run the network.
 
         Args:
-            batch: ``points`` ``(B, N, 3)`` camera frame (m); ``crop`` ``(B, 3, S, S)`` float in
-                [0, 1]; ``crop_index`` ``(B, N)`` int64 ``row * S + col``; ``prior``
-                ``(B, M, 3)`` NOCS (unused by ``noprior``); ``category_id`` ``(B,)`` int64.
-                Other keys are ignored.
+            inputs: points, crop, crop index, category id and (but for ``noprior``) prior of
+                ``B`` objects (shapes, units and frames: :class:`~priorpose.models.io.NetInputs`).
             routing: :meth:`routing` of these points and prior, computed elsewhere (an ONNX
                 graph takes it as inputs, docs/deploy.md); None computes it here. Either way
                 the outputs are the same.
 
         Returns:
-            ``nocs`` ``(B, N, 3)``; ``reliability`` ``(B, N)`` in [0, 1]; ``model`` ``(B, M, 3)``
-            NOCS canonical instance (None for ``noprior``); ``rotation`` ``(B, 3, 3)`` NOCS to
-            camera; ``translation`` ``(B, 3)`` m, camera frame; ``size`` ``(B, 3)`` m.
+            NOCS, reliability, reconstruction (None for ``noprior``) and pose
+            (:class:`~priorpose.models.io.NetOutputs`).
+
+        Raises:
+            InvalidInputError: ``inputs`` is not a :class:`NetInputs`, or lacks the prior its
+                variant needs.
+            ShapeError: a field has the wrong shape.
         """
         cfg = self.cfg
-        for key in ("points", "crop", "crop_index", "category_id"):
-            if key not in batch:
-                raise InvalidInputError(f"batch lacks {key!r}; it has {sorted(batch)}")
-        points, crop = batch["points"], batch["crop"]
-        if points.ndim != 3 or points.shape[-1] != 3 or crop.ndim != 4 or crop.shape[1] != 3:
-            raise ShapeError(f"need points (B, N, 3) and crop (B, 3, S, S), got "
-                             f"{tuple(points.shape)} and {tuple(crop.shape)}")
+        if not isinstance(inputs, NetInputs):
+            raise InvalidInputError(
+                f"PriorPoseNet takes a NetInputs (priorpose.models.io), got "
+                f"{type(inputs).__name__}; a training batch dict becomes one by split_batch")
+        inputs.check()
+        points, crop = inputs.points, inputs.crop
         xyz, centre, rho = normalize_points(points, cfg.radius_quantile)
         geometry, seeds = routing if routing is not None else (None, None)
-        t_obs = self.obs_tokens(xyz, crop, batch["crop_index"], geometry)
-        cid = batch["category_id"]
+        t_obs = self.obs_tokens(xyz, crop, inputs.crop_index, geometry)
+        cid = inputs.category_id
 
         model: torch.Tensor | None = None
         if cfg.variant == "noprior":
             f_obs, _ = self.fusion(t_obs, xyz, None, None, seeds)
         else:
-            if "prior" not in batch:
-                raise InvalidInputError(f"variant {cfg.variant!r} needs batch['prior']")
-            prior = batch["prior"]
+            if inputs.prior is None:
+                raise InvalidInputError(f"variant {cfg.variant!r} needs inputs.prior")
+            prior = inputs.prior
             f_obs, f_prior = self.fusion(t_obs, xyz, self.prior_tokens(prior, cid), prior, seeds)
             model = prior + self.deform_head(f_prior) if cfg.use_deformation else prior
             if cfg.variant == "serial":
@@ -314,11 +316,11 @@ class PriorPoseNet(nn.Module):
 
         nocs, reliability = self.nocs_head(f_obs)
         R, t_n, s_n = self.pose_head(nocs, xyz, f_obs)
-        return {
-            "nocs": nocs,
-            "reliability": reliability,
-            "model": model,
-            "rotation": R,
-            "translation": centre + rho.unsqueeze(-1) * t_n,
-            "size": rho.unsqueeze(-1) * s_n,
-        }
+        return NetOutputs(
+            nocs=nocs,
+            reliability=reliability,
+            model=model,
+            rotation=R,
+            translation=centre + rho.unsqueeze(-1) * t_n,
+            size=rho.unsqueeze(-1) * s_n,
+        )

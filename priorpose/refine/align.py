@@ -4,7 +4,7 @@ A learned backend reads which way an object faces but its rotation is coarse; a 
 registration is precise but loses on shape ambiguities (a laptop flipped, a mug's hidden
 handle). For each object, around the input pose ``(R0, t0, s0)``:
 
-1. **Shape**: the backend's reconstruction of the instance (``extras["model_points"]``, NOCS)
+1. **Shape**: the backend's reconstruction of the instance (``pose.reconstruction``, NOCS)
    when it gives one, else the category prior stretched to the pose's size.
 2. **Up**: when a supporting plane is found around the mask
    (:func:`~priorpose.refine.support_plane.estimate_support_plane`) and the pose's y axis is
@@ -256,7 +256,7 @@ class AlignRefiner(Refiner):
         """``(M, 3)`` the shape in the pose's NOCS frame (``p_cam = ||s|| R p + t``) and which
         one it is (``"instance"`` or ``"prior"``); None without either."""
         if self.config.shape == "auto":
-            mp = instance_points(pose.extras, min_points=16)
+            mp = instance_points(pose, min_points=16)
             if mp is not None:
                 return mp, "instance"
         if prior is None:

@@ -1,6 +1,6 @@
 """The Open3D ICP refiner: small corrections of (R, t, s) that are kept only when they help.
 
-For each object the model points (the backend's ``extras["model_points"]`` reconstruction, else
+For each object the model points (the backend's reconstruction ``pose.reconstruction``, else
 the category prior stretched to the pose's size) are placed in the camera frame by the current
 pose. The observed points are then registered onto them with Open3D's ICP, coarse to fine:
 point-to-plane with a robust kernel (normals estimated on the model) and/or point-to-point with
@@ -14,7 +14,7 @@ y closest to the input rotation.
 
 What may change (``rotation``, ``with_scale``): by default the translation only
 (``rotation="none"``, ``with_scale=False``); ``"auto"`` frees rotation and scale when the pose
-carries the instance's shape (``extras["model_points"]``, e.g. PriorPose) and keeps them against
+carries the instance's shape (``pose.reconstruction``, e.g. PriorPose) and keeps them against
 the category prior; ``"full"`` always frees them. A prior is a mean shape: ICP against it tilts
 the y axis and rescales the object to fit the shape mismatch, and the fit statistics below
 improve while the pose gets worse; the shipped PriorPose model's reconstruction is not yet
@@ -73,7 +73,7 @@ class IcpRefinerConfig:
             which fixes the scale, then a robust point-to-plane pass).
         with_scale: estimate a scale factor (point-to-point passes and the restricted re-solve):
             True, False, or ``"auto"``: True when the pose carries the instance's shape
-            (``extras["model_points"]``), False against the category prior (a mean shape: its
+            (``pose.reconstruction``), False against the category prior (a mean shape: its
             scale fit mostly absorbs the shape mismatch; measured in docs/refinement.md).
         robust_kernel: ``"tukey"``, ``"huber"`` or ``"none"`` for the point-to-plane passes.
         kernel_k: the kernel's ``k`` as a fraction of each pass's correspondence distance.
@@ -91,7 +91,7 @@ class IcpRefinerConfig:
             (turn about y,) translation and scale in closed form on them
             (:func:`~priorpose.geometry.pose_update.fit_similarity_about_axis`), re-associating up to
             ``iterations`` times. ``"auto"``: ``"full"`` when the pose carries the instance's
-            shape (``extras["model_points"]``), else ``"none"`` -- against the category prior
+            shape (``pose.reconstruction``), else ``"none"`` -- against the category prior
             (a mean shape) a free rotation tilts the object to fit the shape mismatch, and even a
             turn about y does more harm than good (measured in docs/refinement.md).
         max_rotation_deg: largest accepted rotation change (degrees).
@@ -147,11 +147,11 @@ class IcpRefinerConfig:
 def model_points_cam(pose: ObjectPose, prior: CategoryPrior | None) -> np.ndarray | None:
     """``(M, 3)`` model points placed in the camera frame (m) by ``pose``.
 
-    Uses ``pose.extras["model_points"]`` (NOCS, mapped with ``||s|| R p + t``) when present;
-    otherwise the prior, centred on its box and stretched per axis so that its extents equal
-    ``pose.size``, then ``R p + t``. None when neither gives finite points.
+    Uses the finite points of ``pose.reconstruction`` (NOCS, mapped with ``||s|| R p + t``)
+    when present; otherwise the prior, centred on its box and stretched per axis so that its
+    extents equal ``pose.size``, then ``R p + t``. None when neither gives finite points.
     """
-    mp = instance_points(pose.extras)
+    mp = instance_points(pose)
     if mp is not None:
         return pose.nocs_to_cam(mp)
     if prior is None:
@@ -231,7 +231,7 @@ class IcpRefiner(Refiner):
 
         eval_dist = cfg.eval_distance * scale
         fit0, rmse0 = _fit(source, target, eval_dist)
-        instance = instance_points(pose.extras) is not None
+        instance = instance_points(pose) is not None
         mode = ("full" if instance else "none") if cfg.rotation == "auto" else cfg.rotation
         with_scale = instance if cfg.with_scale == "auto" else bool(cfg.with_scale)
         T = self._register(source, target, scale, with_scale)

@@ -32,6 +32,7 @@ import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from priorpose.core.frame import RGBDFrame
+from priorpose.core.pose import ObjectPose
 from priorpose.errors import ConfigError
 from priorpose.geometry.pose_update import invert_similarity, split_similarity
 from priorpose.refine.support_plane import SupportPlane
@@ -144,17 +145,12 @@ def prior_shape_metric(prior_points: np.ndarray, size: np.ndarray) -> np.ndarray
     return centred * (np.asarray(size, dtype=np.float64) / np.maximum(extents, 1e-9))
 
 
-def instance_points(extras: dict, min_points: int = 4) -> np.ndarray | None:
-    """The finite rows of a backend's reconstruction ``extras["model_points"]`` (``(M, 3)``
-    NOCS), or None when it is missing, malformed or has fewer than ``min_points`` rows."""
-    mp = extras.get("model_points")
-    if mp is None:
-        return None
-    mp = np.asarray(mp, dtype=np.float64)
-    if mp.ndim != 2 or mp.shape[1] != 3:
-        return None
-    mp = mp[np.all(np.isfinite(mp), axis=1)]
-    return mp if len(mp) >= min_points else None
+def instance_points(pose: ObjectPose, min_points: int = 4) -> np.ndarray | None:
+    """``(K, 3)`` float64 NOCS: the finite rows of the pose's reconstruction
+    (:attr:`ObjectPose.reconstruction`, which an older backend's ``extras["model_points"]``
+    also fills), or None when it has none or fewer than ``min_points`` finite rows."""
+    rec = pose.reconstruction
+    return None if rec is None else rec.finite_points(min_points)
 
 
 class ShapeAligner:

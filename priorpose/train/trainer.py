@@ -33,6 +33,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from priorpose.errors import CheckpointError, ConfigError
+from priorpose.models.io import NetOutputs, Targets, split_batch
 from priorpose.train.checkpoint import (
     checkpoint_candidates,
     find_last_checkpoint,
@@ -47,7 +48,9 @@ from priorpose.train.distributed import DistInfo, SeededShardSampler, mix_seed
 
 __all__ = ["Trainer", "TrainResult", "lr_factor", "cpu_supports_bf16", "RESUME_MUTABLE_KEYS"]
 
-LossFn = Callable[[Mapping[str, Any], Mapping[str, Any]], Mapping[str, torch.Tensor]]
+LossFn = Callable[[Any, Any], Mapping[str, torch.Tensor]]
+#: a collated batch -> (the model's inputs, the loss's ground truth)
+SplitFn = Callable[[Mapping[str, Any]], tuple[Any, Any]]
 
 #: Config keys that may change between a run and its resumption (they do not affect weights).
 RESUME_MUTABLE_KEYS = frozenset({
@@ -148,8 +151,8 @@ class Trainer:
     """Trains ``model`` with ``loss_fn`` on ``train_set``; writes a run folder.
 
     Args:
-        model: the network; ``model(batch) -> outputs`` with ``batch`` a dict of tensors.
-        loss_fn: ``loss_fn(outputs, batch) -> dict`` of scalar tensors with key ``"total"``.
+        model: the network; ``model(inputs) -> outputs``.
+        loss_fn: ``loss_fn(outputs, targets) -> dict`` of scalar tensors with key ``"total"``.
         train_set: a map-style dataset of dicts of tensors (default collate).
         config: the run config (``config.train`` drives the loop; the whole of it is stored in
             every checkpoint).
@@ -163,6 +166,9 @@ class Trainer:
             what is needed to rebuild the network.
         model_name: the model's registry name (``priorpose.cpu-small``), written into every
             checkpoint's header (:func:`~priorpose.models.registry.resolve_network_config`).
+        split: ``split(batch) -> (inputs, targets)``, the one place a collated batch is told
+            apart into what the model sees and what the loss compares to; default
+            :func:`~priorpose.models.io.split_batch` (``NetInputs``, ``Targets``).
     """
 
     def __init__(
@@ -178,8 +184,10 @@ class Trainer:
         dist_info: DistInfo | None = None,
         model_config: dict[str, Any] | None = None,
         model_name: str | None = None,
+        split: SplitFn = split_batch,
     ):
         self.cfg = config
+        self.split = split
         self.model_name = model_name
         self.tc: TrainConfig = config.train
         self.dist = dist_info or DistInfo()
@@ -361,10 +369,11 @@ class Trainer:
     def _train_step(self, batch: dict[str, Any]) -> dict[str, float]:
         torch.manual_seed(mix_seed(self.tc.seed, self.step, self.dist.rank, 7))
         self._wrapped.train()
+        inputs, targets = self.split(batch)
         with torch.autocast(self.device.type, dtype=self.amp_dtype or torch.float32,
                             enabled=self.amp_dtype is not None):
-            outputs = self._wrapped(batch)
-            losses = self.loss_fn(outputs, batch)
+            outputs = self._wrapped(inputs)
+            losses = self.loss_fn(outputs, targets)
         total = losses["total"]
         if not torch.isfinite(total):
             raise FloatingPointError(f"non-finite loss {float(total)} at step {self.step}")
@@ -406,17 +415,18 @@ class Trainer:
         pose_hits: dict[str, list[bool]] = {}
         for raw in loader:
             batch = _to_device(raw, self.device)
+            inputs, targets = self.split(batch)
             with torch.autocast(self.device.type, dtype=self.amp_dtype or torch.float32,
                                 enabled=self.amp_dtype is not None):
-                outputs = self.model(batch)
-                losses = self.loss_fn(outputs, batch)
+                outputs = self.model(inputs)
+                losses = self.loss_fn(outputs, targets)
             b = int(next(iter(v for v in batch.values() if torch.is_tensor(v))).shape[0])
             for k, v in losses.items():
                 if torch.is_tensor(v):
                     sums[k] = sums.get(k, 0.0) + float(v) * b
             count += b
             if self.tc.eval_map:
-                _pose_accuracy(outputs, batch, pose_hits)
+                _pose_accuracy(outputs, targets, pose_hits)
         self.model.train()
         out = {f"val/{k}": v / max(count, 1) for k, v in sums.items()}
         out.update({f"val/{k}": float(np.mean(v)) for k, v in pose_hits.items() if v})
@@ -546,26 +556,22 @@ class Trainer:
         f.flush()
 
 
-def _pose_accuracy(outputs: Mapping[str, Any], batch: Mapping[str, Any],
-                   hits: dict[str, list[bool]]) -> None:
-    """Per-object pose accuracy at the NOCS thresholds (GT boxes, so no detection matching)."""
-    try:
-        from priorpose.core.pose_error import pose_error
-    except ImportError:
+def _pose_accuracy(outputs: Any, targets: Any, hits: dict[str, list[bool]]) -> None:
+    """Per-object pose accuracy at the NOCS thresholds (GT boxes, so no detection matching);
+    nothing for a model and targets other than :class:`NetOutputs` and :class:`Targets`."""
+    if not (isinstance(outputs, NetOutputs) and isinstance(targets, Targets)):
         return
-    needed = ("rotation", "translation", "size")
-    if not all(k in outputs and k in batch for k in needed):
-        return
-    sym = batch.get("sym")
-    for i in range(outputs["rotation"].shape[0]):
+    from priorpose.core.pose_error import pose_error
+
+    for i in range(outputs.rotation.shape[0]):
         mats = []
-        for src in (outputs, batch):
+        for src in (outputs, targets):
             m = np.eye(4)
-            s = float(torch.linalg.norm(src["size"][i].float()))
-            m[:3, :3] = s * src["rotation"][i].float().cpu().numpy()
-            m[:3, 3] = src["translation"][i].float().cpu().numpy()
+            s = float(torch.linalg.norm(src.size[i].float()))
+            m[:3, :3] = s * src.rotation[i].float().cpu().numpy()
+            m[:3, 3] = src.translation[i].float().cpu().numpy()
             mats.append(m)
-        deg, cm, _ = pose_error(mats[0], mats[1], symmetric=bool(sym is not None and int(sym[i])))
+        deg, cm, _ = pose_error(mats[0], mats[1], symmetric=bool(int(targets.sym[i])))
         for name, (d, c) in {"acc_5deg2cm": (5, 2), "acc_5deg5cm": (5, 5),
                              "acc_10deg2cm": (10, 2), "acc_10deg5cm": (10, 5)}.items():
             hits.setdefault(name, []).append(deg <= d and cm <= c)

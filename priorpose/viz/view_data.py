@@ -5,7 +5,7 @@ Per estimated object (one prediction of one image) two point sets, camera frame,
 - ``points``: what the estimator was given, a farthest-point subsample of the detection
   mask's valid depth pixels, back-projected;
 - ``shape``: the object's shape placed at the estimated pose: the backend's reconstruction
-  (``extras["model_points"]``) or, where it gives none, the category prior stretched to the
+  (``pose.reconstruction``) or, where it gives none, the category prior stretched to the
   estimated size (:func:`priorpose.refine.icp.model_points_cam`); empty for a failed pose.
 
 File layout (``numpy.savez_compressed``; float16 coordinates: 0.5 mm at 1 m, 1 mm at 2 m), the
@@ -115,7 +115,7 @@ def object_views(image_id: str, frame: RGBDFrame, masks: Sequence[np.ndarray],
             placed = model_points_cam(pose, priors.get(pose.category))
             if placed is not None:
                 shape = _subsample(placed, n_points, rng)
-                source = "reconstruction" if instance_points(pose.extras) is not None else "prior"
+                source = "reconstruction" if instance_points(pose) is not None else "prior"
         out.append(ObjectView(image_id, int(q), int(g), pts.astype(np.float32),
                               shape.astype(np.float32), source))
     return out

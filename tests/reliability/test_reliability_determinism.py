@@ -19,9 +19,9 @@ def _grads(n_categories: int, threads: int) -> dict[str, torch.Tensor]:
         net = PriorPoseNet(cfg)
         inputs, gt = make_batch(cfg, B=16, seed=3, P=300)
         # every object of one category: all rows of the batch update one embedding table
-        inputs["category_id"] = torch.zeros(16, dtype=torch.long)
+        inputs = inputs._replace(category_id=torch.zeros(16, dtype=torch.long))
         out = net(inputs)
-        PriorPoseLoss(LossConfig())({**out, "points": inputs["points"]}, gt)["total"].backward()
+        PriorPoseLoss(LossConfig())(out, gt)["total"].backward()
         return {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None}
     finally:
         torch.set_num_threads(old)
