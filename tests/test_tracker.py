@@ -140,7 +140,7 @@ def test_the_network_check_replaces_a_yaw_the_registration_kept(frames, estimato
     """A tracked pose off by 15 deg about the up axis (how a near-symmetric body drifts while
     the camera circles it): with ``check_every: 1`` the network alone disagrees, and the full
     estimate replaces it."""
-    tracker = PoseTracker(estimator, check_every=1, check_max_deg=6.0)
+    tracker = PoseTracker(estimator, check_every=1, check_max_deg=6.0, check_count=1)
     for rendered in frames[:2]:
         dets, oids = _gt_dets(rendered)
         tracker.update(rendered.frame, dets)

@@ -128,12 +128,15 @@ class TrackerConfig:
             (docs/tracking.md).
         check_every: every ``check_every``-th frame the backend alone (the network, without
             the refiner) re-estimates the tracked objects, and one whose rotation it puts more
-            than ``check_max_deg`` from the tracked pose is re-estimated by the full estimator,
-            whose pose replaces the tracked one: the shape registration cannot see an object
+            than ``check_max_deg`` from the tracked pose at ``check_count`` checks in a row is
+            re-estimated by the full estimator, whose pose replaces the tracked one (a single
+            disagreement is as often the network's own error, a flip of one frame, as the
+            track's): the shape registration cannot see an object
             turn about a near-symmetry axis (a mug's body) and would keep its yaw while the
             camera moves round it; 0: no checks.
         check_max_deg: the disagreement (degrees; between the y axes for y-symmetric
-            categories) that triggers that re-estimate.
+            categories) that counts.
+        check_count: disagreements in a row that trigger the re-estimate.
         smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
             by slerp, translation linearly); 0 returns the refined pose as it is.
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
@@ -158,11 +161,12 @@ class TrackerConfig:
     motion: str = "static"
     check_every: int = 0
     check_max_deg: float = 15.0
+    check_count: int = 2
     smoothing: float = 0.0
     size: str = "track"
 
     def __post_init__(self) -> None:
-        for key in ("detect_every", "n_hypotheses", "max_missed"):
+        for key in ("detect_every", "n_hypotheses", "max_missed", "check_count"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ConfigError(f"tracker {key} must be an integer >= 1, got {v!r}")
@@ -225,6 +229,7 @@ class Track:
             are in the track's NOCS frame, so they follow the pose), or None.
         start_frame: the tracker frame it started in; ``last_frame``: where it was last found.
         missed: looked for and not found this many times in a row.
+        disagreements: network checks in a row that put it elsewhere (``check_every``).
     """
 
     id: int
@@ -239,6 +244,7 @@ class Track:
     start_frame: int
     last_frame: int
     missed: int = 0
+    disagreements: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -473,7 +479,11 @@ class PoseTracker:
                 tracked)
             for job, pose, centre, off in zip(tracked, refined, centres, disagree):
                 fit, ref = _fit_score(pose), job.track.reference_score
-                if off:  # the network turned it elsewhere: a fresh estimate replaces it
+                if check:
+                    job.track.disagreements = job.track.disagreements + 1 if off else 0
+                if check and job.track.disagreements >= cfg.check_count:
+                    # the network keeps turning it elsewhere: a fresh estimate replaces it
+                    job.track.disagreements = 0
                     redetect.append((job, None))
                 elif fit is None or fit < cfg.min_score or (
                         ref is not None and fit < ref - cfg.max_score_drop):
