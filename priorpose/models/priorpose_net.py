@@ -17,7 +17,7 @@ from typing import Any, Literal, NamedTuple
 import torch
 from torch import nn
 
-from priorpose.checks import check_known_keys
+from priorpose.checks import dataclass_from_dict
 from priorpose.errors import ConfigError, InvalidInputError, UnknownNameError
 from priorpose.models.heads import DeformationHead, NocsHead, PoseRegressor
 from priorpose.models.image_encoders import ImageEncoder, build_image_encoder
@@ -129,16 +129,13 @@ class ModelConfig:
         Raises:
             ConfigError: an unknown key (the message lists the valid ones) or a bad value.
         """
-        check_known_keys(d, [f.name for f in dataclasses.fields(cls)], where="model config")
-
         def tup(x: Any) -> Any:
             return tuple(tup(v) for v in x) if isinstance(x, (list, tuple)) else x
 
-        kw = {k: (tup(v) if k != "image_encoder_params" else dict(v)) for k, v in d.items()}
-        try:
-            return cls(**kw)
-        except TypeError as e:
-            raise ConfigError(f"bad model config: {e}") from e
+        def convert(key: str, value: Any) -> Any:
+            return dict(value) if key == "image_encoder_params" else tup(value)
+
+        return dataclass_from_dict(cls, d, where="model config", convert=convert)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON/YAML-friendly dict that :meth:`from_dict` reads back."""
