@@ -4,7 +4,7 @@
 >>> est = priorpose.PoseEstimator.from_config()          # doctest: +SKIP
 >>> poses = est.predict(frame, detections)                # doctest: +SKIP
 >>> tracker = priorpose.PoseTracker(est)                  # doctest: +SKIP
->>> objects = tracker.update(frame)                       # per frame of a sequence; doctest: +SKIP
+>>> objects = tracker.update(frame)  # per frame of a sequence  # doctest: +SKIP
 """
 
 from priorpose.core import (

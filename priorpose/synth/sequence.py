@@ -11,7 +11,7 @@ with the view as it would in a room.
     >>> scene = sample_scene(3, split="test", n_objects=3)      # doctest: +SKIP
     >>> path = orbit_camera_path(scene, n_frames=30)            # doctest: +SKIP
     >>> frames = render_sequence(scene, path)                   # doctest: +SKIP
-    >>> frames[5].objects[0].rotation                           # GT of object id 1 in frame 5
+    >>> frames[5].objects[0].rotation  # GT of object id 1 in frame 5  # doctest: +SKIP
 """
 
 from __future__ import annotations
