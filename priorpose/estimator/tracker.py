@@ -137,6 +137,9 @@ class TrackerConfig:
         check_max_deg: the disagreement (degrees; between the y axes for y-symmetric
             categories) that counts.
         check_count: disagreements in a row that trigger the re-estimate.
+        check_score_margin: that re-estimate replaces the tracked pose unless the tracked pose's
+            shape score is higher by more than this (a flip the network keeps making scores
+            clearly lower; a turn about a near-symmetry axis scores about the same).
         smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
             by slerp, translation linearly); 0 returns the refined pose as it is.
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
@@ -162,6 +165,7 @@ class TrackerConfig:
     check_every: int = 0
     check_max_deg: float = 15.0
     check_count: int = 2
+    check_score_margin: float = 0.05
     smoothing: float = 0.0
     size: str = "track"
 
@@ -172,7 +176,7 @@ class TrackerConfig:
                 raise ConfigError(f"tracker {key} must be an integer >= 1, got {v!r}")
         for key in ("min_iou", "max_centre_distance", "min_centre_distance_m",
                     "search_width_deg", "max_score_drop", "box_margin", "box_margin_m",
-                    "min_height_m", "check_max_deg"):
+                    "min_height_m", "check_max_deg", "check_score_margin"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ConfigError(f"tracker {key} must be a number >= 0, got {v!r}")
@@ -469,9 +473,10 @@ class PoseTracker:
 
         results: list[TrackedObject] = []
         tracked = [j for j in jobs if j.track.last_frame == self.frame_index - 1]
-        # (job, its tracked pose where its score dropped, None where it was lost)
-        redetect: list[tuple[_Job, ObjectPose | None]] = [
-            (j, None) for j in jobs if j.track.last_frame != self.frame_index - 1]
+        # (job, its tracked pose where its score dropped or the network disagreed, None where
+        # it was lost; how much higher the tracked pose must score to be kept)
+        redetect: list[tuple[_Job, ObjectPose | None, float]] = [
+            (j, None, 0.0) for j in jobs if j.track.last_frame != self.frame_index - 1]
         if tracked:
             refined, centres = self._refine_tracked(frame, tracked, hyps)
             check = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
@@ -484,10 +489,10 @@ class PoseTracker:
                 if check and job.track.disagreements >= cfg.check_count:
                     # the network keeps turning it elsewhere: a fresh estimate replaces it
                     job.track.disagreements = 0
-                    redetect.append((job, None))
+                    redetect.append((job, pose if pose.ok else None, cfg.check_score_margin))
                 elif fit is None or fit < cfg.min_score or (
                         ref is not None and fit < ref - cfg.max_score_drop):
-                    redetect.append((job, pose if pose.ok else None))
+                    redetect.append((job, pose if pose.ok else None, 0.0))
                 else:
                     results.append(self._accept(job, pose, "tracked", frame, hyps, centre))
         timings["track"] = 1e3 * (time.perf_counter() - t)
@@ -495,12 +500,12 @@ class PoseTracker:
         t = time.perf_counter()
         if redetect:
             poses = self.estimator.predict(frame, [Detection(j.mask, j.track.category, j.score)
-                                                   for j, _ in redetect])
-            for (job, tracked_pose), pose in zip(redetect, poses):
+                                                   for j, _, _ in redetect])
+            for (job, tracked_pose, margin), pose in zip(redetect, poses):
                 mode = "redetected"
                 if tracked_pose is not None:  # the better of the two on this observation
                     a, b = _fit_score(pose), _fit_score(tracked_pose)
-                    if b is not None and (not pose.ok or a is None or b > a):
+                    if b is not None and (not pose.ok or a is None or b > a + margin):
                         pose, mode = tracked_pose, "tracked"
                 if pose.ok:
                     results.append(self._accept(job, pose, mode, frame, hyps, None))
