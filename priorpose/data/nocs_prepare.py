@@ -229,13 +229,16 @@ def mug_recentring(points: np.ndarray, model_id: str = "") -> tuple[np.ndarray, 
 
 
 def normalize_model_points(points: np.ndarray, source: str, category: str, model_id: str = "",
-                           extents_m: np.ndarray | None = None
+                           extents_m: np.ndarray | None = None,
+                           mug: tuple[np.ndarray, float] | None = None,
                            ) -> tuple[np.ndarray, tuple[np.ndarray, float] | None]:
-    """Mesh samples -> SPD's model points (NOCS units) and, for mugs, ``(shift, scale)``.
+    """Mesh samples (or vertices) -> SPD's model points (NOCS units) and, for mugs,
+    ``(shift, scale)``.
 
     ``source="camera"``: the ShapeNet mesh's z is flipped (the coord maps' frame);
     ``"real"``: divided by ``||extents_m||`` (the scanned mesh is in metres). Mugs are then
-    re-centred (:func:`mug_recentring`).
+    re-centred: by ``mug`` when given (e.g. the ``mug_meta.pkl`` entry the labels were made
+    with), else by :func:`mug_recentring` of the points.
     """
     p = np.asarray(points, dtype=np.float64)
     if source == "camera":
@@ -246,12 +249,12 @@ def normalize_model_points(points: np.ndarray, source: str, category: str, model
         p = p / float(np.linalg.norm(np.asarray(extents_m, dtype=np.float64)))
     else:
         raise DatasetError(f"model source {source!r} is not valid. Valid: ['camera', 'real']")
-    mug = None
-    if category == "mug":
-        shift, scale = mug_recentring(p, model_id)
-        p = scale * (p + shift)
-        mug = (shift, scale)
-    return p, mug
+    if category != "mug":
+        return p, None
+    if mug is None:
+        mug = mug_recentring(p, model_id)
+    shift, scale = np.asarray(mug[0], dtype=np.float64), float(mug[1])
+    return scale * (p + shift), (shift, scale)
 
 
 def release_mesh(obj_models: str | Path, model_id: str
@@ -296,21 +299,15 @@ def release_mesh(obj_models: str | Path, model_id: str
         return None
     path, source, category, extents = found
     mesh = read_triangle_mesh(path, DatasetError, materials=False)
-    v = np.asarray(mesh.vertices, dtype=np.float64)
-    if source == "camera":
-        v = v * np.array([1.0, 1.0, -1.0])
-    else:
+    extents_m = None
+    if source == "real":
         if extents is None or not extents.is_file():
             raise DatasetError(f"{path}: a REAL mesh needs its extents file {extents} (m)")
-        v = v / float(np.linalg.norm(_read_extents(str(extents))))
-    if category == "mug":
-        meta_file = root / "mug_meta.pkl"
-        meta = safe_pickle.load(meta_file) if meta_file.is_file() else {}
-        if model_id in meta:
-            shift, scale = np.asarray(meta[model_id][0], dtype=np.float64), float(meta[model_id][1])
-        else:
-            shift, scale = mug_recentring(v, model_id)
-        v = scale * (v + shift)
+        extents_m = _read_extents(str(extents))
+    mug = None
+    if category == "mug" and (root / "mug_meta.pkl").is_file():
+        mug = safe_pickle.load(root / "mug_meta.pkl").get(model_id)
+    v, _ = normalize_model_points(mesh.vertices, source, category, model_id, extents_m, mug)
     return v, np.asarray(mesh.faces, dtype=np.int64), str(path)
 
 
