@@ -478,9 +478,9 @@ class PoseTracker:
         redetect: list[tuple[_Job, ObjectPose | None, float]] = [
             (j, None, 0.0) for j in jobs if j.track.last_frame != self.frame_index - 1]
         if tracked:
-            refined, centres = self._refine_tracked(frame, tracked, hyps)
+            refined, centres, batch, items = self._refine_tracked(frame, tracked, hyps)
             check = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
-            disagree = self._disagrees(frame, tracked, refined) if check else [False] * len(
+            disagree = self._disagrees(batch, items, refined) if check else [False] * len(
                 tracked)
             for job, pose, centre, off in zip(tracked, refined, centres, disagree):
                 fit, ref = _fit_score(pose), job.track.reference_score
@@ -691,9 +691,11 @@ class PoseTracker:
                            capture_m=reach)
 
     def _refine_tracked(self, frame: RGBDFrame, jobs: list[_Job], hyps: dict[int, ObjectPose]
-                        ) -> tuple[list[ObjectPose], list[np.ndarray | None]]:
+                        ) -> tuple[list[ObjectPose], list[np.ndarray | None],
+                                   ObservationBatch | None, list[int]]:
         """The hypotheses of ``jobs`` refined on their masks (not-ok poses where the mask has
-        too few points), and the median of each one's observed points."""
+        too few points), the median of each one's observed points, and the batch of the
+        observed ones with their job indices (None, [] when none was observed)."""
         est = self.estimator
         poses: list[ObjectPose] = []
         centres: list[np.ndarray | None] = []
@@ -710,7 +712,7 @@ class PoseTracker:
                 dets.append(det)
                 obs.append(o)
         if not batch_items:
-            return poses, centres
+            return poses, centres, None, []
         cats = [jobs[j].track.category for j in batch_items]
         batch = ObservationBatch(frame, dets, obs, cats, [est.priors[c] for c in cats])
         planes = []
@@ -731,36 +733,26 @@ class PoseTracker:
                 pose = inputs[n].replace(extras={**inputs[n].extras,
                                                  "refine_error": "invalid refined pose"})
             poses[j] = _plausible(pose, batch.priors[n])
-        return poses, centres
+        return poses, centres, batch, batch_items
 
-    def _disagrees(self, frame: RGBDFrame, jobs: list[_Job], poses: list[ObjectPose]
-                   ) -> list[bool]:
-        """Per job: the backend alone puts its object more than ``check_max_deg`` from its
-        refined pose (False where either pose is not ok or the backend fails)."""
-        est = self.estimator
-        out = [False] * len(jobs)
-        items = [j for j, p in enumerate(poses) if p.ok]
-        dets, obs = [], []
-        for j in list(items):
-            det = Detection(jobs[j].mask, jobs[j].track.category, jobs[j].score)
-            o = est.observe(frame, det)
-            if o is None:
-                items.remove(j)
-                continue
-            dets.append(det)
-            obs.append(o)
-        if not items:
+    def _disagrees(self, batch: ObservationBatch | None, items: list[int],
+                   poses: list[ObjectPose]) -> list[bool]:
+        """Per job: the backend alone, on the observations the refinement used (``batch``, of
+        jobs ``items``), puts its object more than ``check_max_deg`` from its refined pose
+        (False where either pose is not ok or the backend fails)."""
+        out = [False] * len(poses)
+        keep = [n for n, j in enumerate(items) if poses[j].ok]
+        if batch is None or not keep:
             return out
-        cats = [jobs[j].track.category for j in items]
-        batch = ObservationBatch(frame, dets, obs, cats, [est.priors[c] for c in cats])
+        sub = batch.subset(keep)
         try:
-            network = est._run_backend(batch)
+            network = self.estimator._run_backend(sub)
         except Exception:  # no second opinion this frame; the tracked poses stand
             return out
-        for n, j in enumerate(items):
-            q = network[n]
+        for q, n, cat in zip(network, keep, sub.categories):
+            j = items[n]
             if q.ok:
-                e = pose_error(q, poses[j], is_y_symmetric(cats[n]))
+                e = pose_error(q, poses[j], is_y_symmetric(cat))
                 out[j] = bool(e.rotation_deg > self.config.check_max_deg)
         return out
 
