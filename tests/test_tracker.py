@@ -117,18 +117,22 @@ def test_a_lost_object_is_redetected_under_its_id_or_dropped(frames, estimator, 
     assert track_of[0] == track_of[1]
 
 
-def test_a_wrong_hypothesis_drops_the_score_and_is_redetected(frames, estimator):
-    tracker = PoseTracker(estimator)
+def _camera_turned_on_frame_2(frames, tracker, deg: float):
+    """Track frames 0-1, turn the camera's track by ``deg`` about its up axis (a track gone
+    wrong), update on frame 2: ``(the camera's track, frame 2's objects, their object ids)``."""
     for rendered in frames[:2]:
-        dets, oids = _gt_dets(rendered)
+        dets, _ = _gt_dets(rendered)
         tracker.update(rendered.frame, dets)
     camera = next(tr for tr in tracker.tracks if tr.category == "camera")
-    # simulate a track gone wrong: its pose turned by 120 deg about its up axis
-    turn = Rotation.from_rotvec(camera.pose.rotation[:, 1] * np.radians(120)).as_matrix()
+    turn = Rotation.from_rotvec(camera.pose.rotation[:, 1] * np.radians(deg)).as_matrix()
     camera.pose = camera.pose.replace(rotation=turn @ camera.pose.rotation)
     camera.previous = None
     dets, oids = _gt_dets(frames[2])
-    out = tracker.update(frames[2].frame, dets)
+    return camera, tracker.update(frames[2].frame, dets), oids
+
+
+def test_a_wrong_hypothesis_drops_the_score_and_is_redetected(frames, estimator):
+    camera, out, oids = _camera_turned_on_frame_2(frames, PoseTracker(estimator), 120)
     obj = next(o for o in out if o.track_id == camera.id)
     assert obj.mode == "redetected"
     rot, trans = _errors(frames[2], oids[obj.detection], obj.pose)
@@ -141,15 +145,8 @@ def test_the_network_check_replaces_a_yaw_the_registration_kept(frames, estimato
     the camera circles it): with ``check_every: 1`` the network alone disagrees, and the full
     estimate replaces it."""
     tracker = PoseTracker(estimator, check_every=1, check_max_deg=6.0, check_count=1)
-    for rendered in frames[:2]:
-        dets, oids = _gt_dets(rendered)
-        tracker.update(rendered.frame, dets)
-    camera = next(tr for tr in tracker.tracks if tr.category == "camera")
-    turn = Rotation.from_rotvec(camera.pose.rotation[:, 1] * np.radians(15)).as_matrix()
-    camera.pose = camera.pose.replace(rotation=turn @ camera.pose.rotation)
-    camera.previous = None
-    dets, oids = _gt_dets(frames[2])
-    obj = next(o for o in tracker.update(frames[2].frame, dets) if o.track_id == camera.id)
+    camera, out, oids = _camera_turned_on_frame_2(frames, tracker, 15)
+    obj = next(o for o in out if o.track_id == camera.id)
     assert obj.mode == "redetected"
     rot, trans = _errors(frames[2], oids[obj.detection], obj.pose)
     assert rot < 5.0 and trans < 2.0
