@@ -85,15 +85,25 @@ def fit_plane_ransac(
         return None
     normals = normals[good] / norms[good, None]
     offsets = -np.einsum("ij,ij->i", normals, a[good])
-    best, best_count, best_err = -1, -1, np.inf
+    counts = np.empty(len(normals), dtype=np.int64)
+    errs = np.empty(len(normals))
+    # one (P, chunk) buffer for every chunk: fresh temporaries of this size cost more in
+    # page faults than the arithmetic
+    buf = np.empty((len(score_pts), min(chunk, len(normals))))
     for s in range(0, len(normals), chunk):
-        dist = np.abs(score_pts @ normals[s:s + chunk].T + offsets[s:s + chunk])  # (P, h)
+        e = min(s + chunk, len(normals))
+        dist = buf[:, :e - s]
+        np.matmul(score_pts, normals[s:e].T, out=dist)
+        np.add(dist, offsets[s:e], out=dist)
+        np.abs(dist, out=dist)  # (P, h) point-plane distances
         inl = dist < threshold
-        counts = inl.sum(axis=0)
-        errs = np.where(counts > 0, (dist * inl).sum(axis=0) / np.maximum(counts, 1), np.inf)
-        for h in range(len(counts)):  # first best wins on a tie of count and error
-            if counts[h] > best_count or (counts[h] == best_count and errs[h] < best_err):
-                best, best_count, best_err = s + h, int(counts[h]), float(errs[h])
+        c = np.count_nonzero(inl, axis=0)
+        np.multiply(dist, inl, out=dist)
+        counts[s:e] = c
+        errs[s:e] = np.where(c > 0, dist.sum(axis=0) / np.maximum(c, 1), np.inf)
+    # the most inliers, then the smallest mean inlier distance; the first such on a tie
+    top = np.flatnonzero(counts == counts.max())
+    best = int(top[np.argmin(errs[top])])
     inliers = np.abs(pts @ normals[best] + offsets[best]) < threshold
     if inliers.sum() < 3:
         return PlaneFit(normals[best], float(offsets[best]), inliers)

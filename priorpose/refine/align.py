@@ -74,8 +74,17 @@ __all__ = ["AlignRefiner", "AlignConfig", "rotation_uncertainty_deg", "mask_poin
 def mask_points(frame: RGBDFrame, mask: np.ndarray, max_points: int) -> np.ndarray:
     """``(K, 3)`` camera-frame points (m) of every valid depth pixel in ``mask``, averaged on
     a voxel grid whose cell grows until at most ``max_points`` cells remain (deterministic)."""
-    vs, us = np.nonzero(mask & frame.valid_depth)
-    pts = frame.intrinsics.backproject(us, vs, frame.depth[vs, us]).astype(np.float64)
+    mask = np.asarray(mask, dtype=bool)
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if rows.size == 0:
+        return np.zeros((0, 3))
+    y0, x0 = rows[0], cols[0]
+    window = np.s_[y0:rows[-1] + 1, x0:cols[-1] + 1]  # the mask's box: the rest is empty
+    d = frame.depth[window]
+    vs, us = np.nonzero(mask[window] & np.isfinite(d) & (d > 0))
+    z = d[vs, us]
+    vs, us = vs + y0, us + x0
+    pts = frame.intrinsics.backproject(us, vs, z).astype(np.float64)
     if len(pts) <= max_points:
         return pts
     lo = pts.min(0)
@@ -87,8 +96,7 @@ def mask_points(frame: RGBDFrame, mask: np.ndarray, max_points: int) -> np.ndarr
         keys = (k[:, 0] * n[1] + k[:, 1]) * n[2] + k[:, 2]  # one integer per voxel, x-major
         _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
         if len(counts) <= max_points:
-            sums = np.zeros((len(counts), 3))
-            np.add.at(sums, inverse, pts)
+            sums = np.stack([np.bincount(inverse, pts[:, j], len(counts)) for j in range(3)], 1)
             return sums / counts[:, None]
         cell *= 1.15
 

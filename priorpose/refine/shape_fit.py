@@ -29,7 +29,6 @@ from typing import NamedTuple
 
 import numpy as np
 import open3d as o3d
-from scipy.spatial.transform import Rotation
 
 from priorpose.core.frame import RGBDFrame
 from priorpose.core.pose import ObjectPose
@@ -126,8 +125,27 @@ def frame_with_up(up: np.ndarray, towards: np.ndarray) -> np.ndarray:
 
 
 def snap_up(R: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """``R`` turned minimally (about ``y x up``) so that its y column is ``up``."""
-    return Rotation.align_vectors([up], [R[:, 1]])[0].as_matrix() @ R
+    """``R`` turned minimally (about ``y x up``) so that its y column is ``up``.
+
+    Rodrigues' formula for the turn taking the unit ``a = R[:, 1]`` to the unit ``b = up``:
+    ``I + [v]x + [v]x^2 / (1 + a.b)`` with ``v = a x b``; half a turn about an axis normal
+    to ``a`` when they are opposite.
+
+    >>> R = snap_up(np.eye(3), np.array([0.0, 0.0, 1.0]))
+    >>> bool(np.allclose(R[:, 1], [0, 0, 1]) and np.allclose(R[:, 0], [1, 0, 0]))
+    True
+    """
+    R = np.asarray(R, dtype=np.float64)
+    a = R[:, 1] / np.linalg.norm(R[:, 1])
+    b = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    c = float(a @ b)
+    if c < -1.0 + 1e-12:  # opposite: half a turn about any axis normal to a
+        n = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        n /= np.linalg.norm(n)
+        return (2.0 * np.outer(n, n) - np.eye(3)) @ R
+    v = np.cross(a, b)
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return (np.eye(3) + K + (K @ K) / (1.0 + c)) @ R
 
 
 def centred_on_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

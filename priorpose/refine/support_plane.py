@@ -45,15 +45,16 @@ def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray,
     """``(K, 3)`` depth points around the mask (camera, m): the mask's box grown by ``margin``
     times its size on each side, minus the mask dilated by 3 px, within twice the object's
     extent of it, at most ``max_points`` (a random subset); None with fewer than 50."""
-    ys, xs = np.nonzero(mask)
-    if ys.size == 0 or len(object_points) < 3:
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if rows.size == 0 or len(object_points) < 3:
         return None
     H, W = mask.shape
-    h, w = ys.max() - ys.min() + 1, xs.max() - xs.min() + 1
-    y0, y1 = max(0, int(ys.min() - margin * h)), min(H, int(ys.max() + 1 + margin * h))
-    x0, x1 = max(0, int(xs.min() - margin * w)), min(W, int(xs.max() + 1 + margin * w))
+    h, w = rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1
+    y0, y1 = max(0, int(rows[0] - margin * h)), min(H, int(rows[-1] + 1 + margin * h))
+    x0, x1 = max(0, int(cols[0] - margin * w)), min(W, int(cols[-1] + 1 + margin * w))
     # the ring: the window minus the dilated mask, with valid depth (computed on the window only)
-    ring = ~binary_dilation(mask[y0:y1, x0:x1], iterations=3) & frame.valid_depth[y0:y1, x0:x1]
+    d = frame.depth[y0:y1, x0:x1]
+    ring = ~binary_dilation(mask[y0:y1, x0:x1], iterations=3) & np.isfinite(d) & (d > 0)
     vs, us = np.nonzero(ring)
     vs, us = vs + y0, us + x0
     if vs.size < 50:
