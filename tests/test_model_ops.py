@@ -20,6 +20,27 @@ def test_fps_matches_reference(clouds):
     assert torch.equal(ops.farthest_point_sampling(a, 10), ops.farthest_point_sampling_reference(a, 10))
 
 
+def test_fps_cpu_path_equals_torch_ops():
+    """The numpy loop of CPU clouds picks exactly the torch loop's indices (float32 and 64,
+    ties and duplicates included), so no pose changes with the path."""
+    g = torch.Generator().manual_seed(1)
+    for trial in range(40):
+        B, N = 1 + trial % 4, (16, 100, 512)[trial % 3]
+        pts = torch.randn(B, N, 3, generator=g) * (0.01, 0.1, 1.0)[trial % 3]
+        if trial % 5 == 0:
+            pts = torch.round(pts * 10) / 10  # ties
+        if trial % 7 == 0:
+            pts[:, N // 2:] = pts[:, :1]  # duplicates
+        if trial % 2:
+            pts = pts.double()
+        k = min(N, 3 + 11 * trial)
+        fast, ref = ops._fps_cpu(pts, k), ops._fps_torch(pts, k)
+        assert torch.equal(fast, ref), trial
+    # the public function takes the fast path on the CPU and gives the same answer
+    pts = torch.randn(2, 64, 3, generator=g)
+    assert torch.equal(ops.farthest_point_sampling(pts, 20), ops._fps_torch(pts, 20))
+
+
 def test_fps_rejects_bad_k(clouds):
     with pytest.raises(InvalidInputError):
         ops.farthest_point_sampling(clouds[0], 41)
