@@ -8,7 +8,14 @@ from scipy.spatial.transform import Rotation
 
 from priorpose.core import NOCS_CATEGORIES, ObjectPose
 from priorpose.errors import InvalidInputError, UnknownCategoryError
-from priorpose.grasp import GraspCandidate, Gripper, grasp_candidates, template_grasps, to_world
+from priorpose.grasp import (
+    MAX_UPWARD,
+    GraspCandidate,
+    Gripper,
+    grasp_candidates,
+    template_grasps,
+    to_world,
+)
 
 SIZES = {
     "bottle": [0.06, 0.2, 0.06], "can": [0.066, 0.12, 0.066], "bowl": [0.16, 0.07, 0.16],
@@ -92,11 +99,18 @@ def test_table_filter_rejects_upward_approaches() -> None:
     pose = _pose("bottle", seed=2)
     up = pose.rotation[:, 1]  # upright object: table normal = object y
     kept = grasp_candidates(pose, Gripper.panda(), table_normal_cam=up)
-    assert kept and all(c.approach @ up <= 1e-9 for c in kept)
+    assert kept and all(c.approach @ up <= MAX_UPWARD + 1e-9 for c in kept)
     # a table "above" the object (normal pointing along -y): tilted-down grasps now move up
     flipped = grasp_candidates(pose, Gripper.panda(), table_normal_cam=-up)
-    assert len(flipped) < len(kept) + 1
-    assert all(c.approach @ -up <= 1e-9 for c in flipped)
+    assert len(flipped) <= len(kept)
+    assert all(c.approach @ -up <= MAX_UPWARD + 1e-9 for c in flipped)
+    # an estimate whose up axis is off by 0.5 degrees keeps every side grasp of the true pose
+    # (with no tolerance, half the horizontal ring tilted upwards and was dropped)
+    tilt = Rotation.from_rotvec(np.radians(0.5) * pose.rotation[:, 0]).as_matrix()
+    tilted = pose.replace(rotation=tilt @ pose.rotation)
+    assert len(grasp_candidates(tilted, Gripper.panda(), table_normal_cam=up)) == len(kept)
+    assert len(grasp_candidates(tilted, Gripper.panda(), table_normal_cam=up,
+                                max_upward=0.0)) < len(kept)
     with pytest.raises(InvalidInputError):
         grasp_candidates(pose, Gripper.panda(), table_normal_cam=np.zeros(3))
 

@@ -27,6 +27,7 @@ from priorpose.grasp.candidate import GraspCandidate, to_world
 from priorpose.grasp.gripper import Gripper
 from priorpose.grasp.templates import (
     GRASP_TEMPLATES,
+    MAX_UPWARD,
     GraspTemplate,
     grasp_candidates,
     template_grasps,
@@ -37,6 +38,7 @@ __all__ = [
     "GraspCandidate",
     "GraspTemplate",
     "GRASP_TEMPLATES",
+    "MAX_UPWARD",
     "grasp_candidates",
     "template_grasps",
     "to_world",

@@ -34,7 +34,7 @@ from priorpose.errors import InvalidInputError, UnknownCategoryError
 from priorpose.grasp.candidate import GraspCandidate
 from priorpose.grasp.gripper import Gripper
 
-__all__ = ["GraspTemplate", "GRASP_TEMPLATES", "template_grasps", "grasp_candidates"]
+__all__ = ["GraspTemplate", "GRASP_TEMPLATES", "MAX_UPWARD", "template_grasps", "grasp_candidates"]
 
 _Y = np.array([0.0, 1.0, 0.0])
 
@@ -209,11 +209,16 @@ def template_grasps(category: str, size: np.ndarray, gripper: Gripper) -> list[G
     return GRASP_TEMPLATES[category](size, gripper)
 
 
+#: default ``max_upward`` of :func:`grasp_candidates`: sin(5 degrees), the rise of an approach
+#: (along the table normal, per unit of approach) tolerated as the up axis' estimation error
+MAX_UPWARD = float(np.sin(np.radians(5.0)))
+
+
 def grasp_candidates(
     pose: ObjectPose,
     gripper: Gripper,
     table_normal_cam: np.ndarray | None = None,
-    max_upward: float = 0.0,
+    max_upward: float = MAX_UPWARD,
 ) -> list[GraspCandidate]:
     """Grasp candidates for one estimated object, in the camera frame, best first.
 
@@ -226,8 +231,10 @@ def grasp_candidates(
             pointing up (away from the table, towards free space). Candidates whose approach
             ``a`` satisfies ``a . n > max_upward`` are dropped: they would move upwards, i.e.
             come from under the table plane. Horizontal approaches (``a . n = 0``) are kept.
-        max_upward: the tolerance of that test (``0`` keeps only horizontal or downward
-            approaches).
+        max_upward: the tolerance of that test: :data:`MAX_UPWARD` (an approach may rise by
+            up to 5 degrees: an estimated up axis is off by a fraction of a degree to a few,
+            which tilts the horizontal side grasps of half a ring upwards by as much; with
+            ``0`` a pose 0.5 degrees off lost half its side grasps).
 
     Returns:
         The surviving :class:`GraspCandidate` list (``frame == "cam"``), sorted by score.
