@@ -203,3 +203,27 @@ def test_observed_mask_makes_the_refinement_independent_of_the_point_sample():
     assert r_err < 0.05 and t_err < 0.01, (r_err, t_err)
     with pytest.raises(ConfigError, match="observed"):
         AlignConfig(observed="all")
+
+
+def test_upright_registration_turns_about_up_only_and_recovers_yaw_and_position():
+    """``ShapeAligner.align_upright`` (4 degrees of freedom): from a start turned by 10° about
+    the up axis and shifted by 1 cm, the camera-facing half of the exact shape comes back
+    within 0.5° / 2 mm, and the up axis is the one it was given, unchanged."""
+    from priorpose.geometry import rotation_about_axis
+    from priorpose.refine.shape_fit import ShapeFitConfig
+
+    shape, _ = centred_on_box(PRIORS["camera"].points)
+    R = rotation_about_axis("x", np.radians(-110.0))  # y (up) points at the camera's -z side
+    t, s = np.array([0.05, 0.02, 0.7]), 0.12
+    posed = s * shape @ R.T + t
+    front = posed[posed[:, 2] < np.median(posed[:, 2])]  # the half the camera sees
+    cfg = ShapeFitConfig(icp_distances=(0.08, 0.04, 0.02))
+    aligner = ShapeAligner(front, shape, None, None, cfg)
+    up = R[:, 1]
+    R0 = rotation_about_axis(up, np.radians(10.0)) @ R
+    R1, t1, s1 = aligner.align_upright(R0, t + [0.01, 0.0, -0.005], s, up)
+    assert np.allclose(R1[:, 1], up, atol=1e-9) and s1 == s
+    assert geodesic_angle_deg(R1, R) < 0.5
+    assert np.linalg.norm(t1 - t) < 0.002
+    with pytest.raises(ConfigError, match="registration"):
+        AlignConfig(registration="sideways")

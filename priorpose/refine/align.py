@@ -155,6 +155,7 @@ class AlignConfig:
     rmse_weight: float = 0.5
     free_space_weight: float = 1.0
     observed: str = "mask"
+    registration: str = "upright"
     max_points: int = 600
     min_points: int = 30
     outlier_neighbors: int = 20
@@ -168,6 +169,9 @@ class AlignConfig:
         if self.observed not in ("sample", "mask"):
             raise ConfigError(f"observed {self.observed!r} is not valid. Valid: "
                               "['sample', 'mask']")
+        if self.registration not in ("free", "upright"):
+            raise ConfigError(f"registration {self.registration!r} is not valid. Valid: "
+                              "['free', 'upright']")
         if self.shape not in ("auto", "prior"):
             raise ConfigError(f"shape {self.shape!r} is not valid. Valid: ['auto', 'prior']")
         for key in ("n_local", "n_full", "workers"):
@@ -335,8 +339,11 @@ class AlignRefiner(Refiner):
         candidates: list[tuple[float, ShapeFit, str]] = [(scored(start), start, "input")]
         limit = width + cfg.max_extra_rotation_deg
         for yaw in yaws:
-            R, t, scale = aligner.align(rotation_about_axis(up, float(yaw)) @ base, t0, s0,
-                                        fit_scale=cfg.fit_scale)
+            start_R = rotation_about_axis(up, float(yaw)) @ base
+            if snapped and cfg.registration == "upright":
+                R, t, scale = aligner.align_upright(start_R, t0, s0, up)
+            else:
+                R, t, scale = aligner.align(start_R, t0, s0, fit_scale=cfg.fit_scale)
             if snapped:  # stay upright on the table
                 R = snap_up(R, up)
             fit = aligner.evaluate(R, t, scale)

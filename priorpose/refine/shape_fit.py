@@ -34,6 +34,7 @@ from priorpose.core.frame import RGBDFrame
 from priorpose.core.pose import ObjectPose
 from priorpose.errors import ConfigError
 from priorpose.geometry.pose_update import invert_similarity, split_similarity
+from priorpose.geometry.rotations import rotation_about_axis
 from priorpose.refine.support_plane import SupportPlane
 
 __all__ = ["ShapeFitConfig", "ShapeFit", "ShapeAligner", "clean_points", "frame_with_up",
@@ -191,6 +192,7 @@ class ShapeAligner:
         self.frame = frame
         self.plane = plane
         self.source = _cloud(self.points)
+        self._tree = None  # a KD-tree of the shape, built by the first align_upright
         #: score inlier distance (m), the same for every hypothesis of this object
         self.tau = self.config.score_distance * float(np.linalg.norm(np.ptp(self.points, axis=0)))
 
@@ -260,6 +262,59 @@ class ShapeAligner:
                 Q2, c2, d2 = split_similarity(np.asarray(T2))
                 R, scale, t = Q2 @ R, c2 * scale, c2 * Q2 @ t + d2
         return R, t, scale
+
+    def align_upright(self, R0: np.ndarray, t0: np.ndarray, s0: float, up: np.ndarray,
+                      distances: tuple[float, ...] | None = None,
+                      ) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(R, t, s0)``: the hypothesis registered with its up axis held: ICP over a turn
+        about ``up`` and a translation only (4 degrees of freedom), coarse to fine.
+
+        For an object standing on the table (``R0``'s y axis already snapped to the table
+        normal ``up``): a free rigid ICP against a shape that differs from the instance (a
+        mean prior, a laptop's lid at another angle) tilts it to fit the difference, and
+        snapping it upright again leaves the yaw and position fitted to the tilted pose.
+        Point-to-point, one-sided as :meth:`align`'s rigid stage (each observed point's
+        nearest shape point within the distance), each step the closed-form best turn about
+        ``up`` through the matched centroids and the translation; at most
+        ``icp_iterations`` steps per distance, stopping as Open3D's ICP does (relative change
+        of fitness and RMSE at most 1e-6) or when the step is below 1e-7 (rad, m).
+        """
+        from scipy.spatial import cKDTree
+
+        cfg = self.config
+        dists = cfg.icp_distances if distances is None else tuple(distances)
+        if self._tree is None:
+            self._tree = cKDTree(self.shape)
+        u = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+        R, t = np.asarray(R0, dtype=np.float64).copy(), np.asarray(t0, dtype=np.float64).copy()
+        Q = self.points
+        for dist in dists:
+            last = None
+            for _ in range(int(cfg.icp_iterations)):
+                x = ((Q - t) @ R) / s0  # the observed points in shape units, canonical axes
+                d, j = self._tree.query(x, distance_upper_bound=dist)
+                ok = np.isfinite(d)
+                if ok.sum() < 3:
+                    break
+                rmse = float(np.sqrt(np.mean(d[ok] ** 2)))
+                if last is not None and abs(last[0] - rmse) <= 1e-6 * last[0] and abs(
+                        last[1] - ok.mean()) <= 1e-6:
+                    break  # Open3D's criteria: fitness and RMSE no longer change
+                last = (rmse, float(ok.mean()))
+                P = s0 * self.shape[j[ok]] @ R.T + t
+                Qk = Q[ok]
+                pc, qc = P.mean(0), Qk.mean(0)
+                a, b = P - pc, Qk - qc
+                a -= np.outer(a @ u, u)
+                b -= np.outer(b @ u, u)
+                theta = float(np.arctan2(np.cross(a, b).sum(0) @ u, np.einsum("ij,ij->", a, b)))
+                Rt = rotation_about_axis(u, theta)
+                t_new = Rt @ (t - pc) + qc
+                step = max(abs(theta), float(np.linalg.norm(t_new - t)))
+                R, t = Rt @ R, t_new
+                if step < 1e-7:
+                    break
+        return R, t, float(s0)
 
     def evaluate(self, R: np.ndarray, t: np.ndarray, scale: float) -> ShapeFit:
         """The score of the pose ``p_cam = scale R p + t`` as it is (nothing moved)."""
