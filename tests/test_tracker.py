@@ -296,3 +296,112 @@ def test_bench_tracking_writes_both_methods(tmp_path, capsys):
     assert "tracking is" in capsys.readouterr().out
     assert main(["bench", "tracking", "--masks", "sam", "--out", str(out)]) == 1
     assert "valid sources are ['gt', 'segmenter']" in capsys.readouterr().err
+
+
+# -- motion: scene ----------------------------------------------------------------------------
+
+
+def _camera_error(rendered, first, T_cam_from_world) -> tuple[float, float]:
+    """``(°, cm)``: an estimated ``T_cam_from_world`` (world: the camera of frame ``first``)
+    against the ground-truth motion of the camera since."""
+    truth = np.linalg.inv(rendered.scene.T_world_from_cam) @ first.scene.T_world_from_cam
+    return (geodesic_angle_deg(T_cam_from_world[:3, :3], truth[:3, :3]),
+            100 * float(np.linalg.norm(T_cam_from_world[:3, 3] - truth[:3, 3])))
+
+
+def test_scene_motion_keeps_the_world_yaw_the_registration_cannot_see(estimator):
+    """A mug with its handle in view among bowls and a can (val scene 8), the camera circling
+    the table by 3°/frame: its tracked yaw drifts with the camera under ``motion: static``
+    (the registration of its body does not see the turn) and stays put under ``scene``."""
+    from priorpose.eval.tracking import render_benchmark_sequences
+
+    seq = render_benchmark_sequences(1, 6, 8, CAM, step_deg=3.0, split="val", nthreads=1)[0]
+    mug = next(o.instance_id for o in seq[0].objects if o.category == "mug")
+    assert seq[0].objects[mug - 1].handle_visible
+    errors = {}
+    for motion in ("static", "scene"):
+        tracker = PoseTracker(estimator, motion=motion)
+        errors[motion] = []
+        for f, rendered in enumerate(seq):
+            dets, oids = _gt_dets(rendered)
+            out = tracker.update(rendered.frame, dets)
+            obj = next(o for o in out if oids[o.detection] == mug)
+            errors[motion].append(_errors(rendered, mug, obj.pose)[0])
+            if motion == "scene" and f > 0:  # the camera from the objects' centres
+                assert tracker.scene["estimated"] and tracker.scene["outliers"] == []
+                rot, trans = _camera_error(rendered, seq[0], tracker.scene["camera"])
+                assert rot < 1.5 and trans < 1.5, (f, rot, trans)
+    assert errors["static"][-1] > 12.0, errors  # drifted with the camera (15° circled)
+    # frame 1's hypothesis is frame 0's pose (no camera motion known yet); from frame 2 on
+    # the camera's motion is predicted
+    assert max(errors["scene"][2:]) < 4.0, errors
+
+
+@pytest.fixture(scope="module")
+def moved_frames():
+    """The ``frames`` scene, its bowl pushed 6 cm across the table before frame 3."""
+    import dataclasses
+
+    scene = sample_scene(8, CAM, split="test", n_objects=3, n_distractors=0)
+    path = orbit_camera_path(scene, N_FRAMES, step_deg=2.0)
+    push = scene.T_cam_from_world[:3, :3] @ np.array([0.06, 0.0, 0.0])
+    moved = dataclasses.replace(scene, objects=[
+        dataclasses.replace(o, translation=o.translation + push) if o.category == "bowl" else o
+        for o in scene.objects])
+    return (render_sequence(scene, path[:3], DepthNoise(), nthreads=1)
+            + render_sequence(moved, path[3:], DepthNoise(), nthreads=1))
+
+
+@pytest.mark.parametrize("gate", [0.02, 1.0])
+def test_scene_motion_an_object_moved_by_hand_does_not_move_the_camera(moved_frames,
+                                                                       estimator, gate):
+    """The pushed bowl does not fit the camera the other two give: it is an outlier in the
+    frame it moved (re-anchored there, an inlier again after), and the camera, the bottle and
+    the camera (object) stay right. Without the residual gate (``gate`` 1 m) the push moves
+    the estimated camera."""
+    tracker = PoseTracker(estimator, motion="scene", scene_max_residual_m=gate)
+    bowl = next(o.instance_id for o in moved_frames[0].objects if o.category == "bowl")
+    for f, rendered in enumerate(moved_frames):
+        dets, oids = _gt_dets(rendered)
+        out = tracker.update(rendered.frame, dets)
+        assert len(out) == 3 and [o.track_id for o in out] == [0, 1, 2]
+        if f == 0:
+            continue
+        bowl_track = next(o.track_id for o in out if oids[o.detection] == bowl)
+        rot, trans = _camera_error(rendered, moved_frames[0], tracker.scene["camera"])
+        if gate > 0.5:
+            if f == 3:
+                assert tracker.scene["outliers"] == [] and rot + 2 * trans > 3.0, (rot, trans)
+            continue
+        assert tracker.scene["estimated"]
+        assert tracker.scene["outliers"] == ([bowl_track] if f == 3 else []), f
+        assert tracker.scene["objects"] == (2 if f == 3 else 3)
+        assert rot < 1.5 and trans < 1.5, (f, rot, trans)
+        for obj in out:
+            rot, trans = _errors(rendered, oids[obj.detection], obj.pose)
+            assert rot < 8.0 and trans < 2.0, (f, oids[obj.detection], rot, trans)
+
+
+def test_scene_motion_falls_back_to_static_with_one_object(estimator):
+    """One object cannot fix the camera: every frame is predicted, then a new world, and the
+    poses are those of ``motion: static``, to the bit."""
+    scene = sample_scene(3, CAM, split="test", n_objects=1, n_distractors=0)
+    seq = render_sequence(scene, orbit_camera_path(scene, 5, step_deg=2.0), DepthNoise(),
+                          nthreads=1)
+    poses = {}
+    for motion in ("static", "scene"):
+        tracker = PoseTracker(estimator, motion=motion)
+        poses[motion] = []
+        for f, rendered in enumerate(seq):
+            dets, _ = _gt_dets(rendered)
+            out = tracker.update(rendered.frame, dets)
+            assert len(out) == 1
+            poses[motion].append(out[0].pose)
+            if motion == "scene":
+                assert not tracker.scene["estimated"] and tracker.scene["objects"] == 0
+                assert tracker.scene["new_world"] == (f in (0, 4))  # 3 frames predicted
+                assert tracker.scene["coasting"] == (0 if f in (0, 4) else f)
+    for a, b in zip(poses["static"], poses["scene"]):
+        assert np.array_equal(a.rotation, b.rotation)
+        assert np.array_equal(a.translation, b.translation)
+    assert [p.extras["track"]["mode"] for p in poses["scene"]] == ["new"] + ["tracked"] * 4

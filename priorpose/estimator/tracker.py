@@ -74,6 +74,7 @@ from priorpose.core.reconstruction import Reconstruction
 from priorpose.core.symmetry import is_y_symmetric
 from priorpose.errors import ConfigError, InvalidInputError, TrackingError
 from priorpose.estimator.estimator import PoseEstimator, _plausible, _pose_problem
+from priorpose.geometry.similarity import umeyama
 from priorpose.refine.align import AlignConfig, AlignRefiner
 from priorpose.refine.support_plane import (
     SupportPlane,
@@ -91,8 +92,14 @@ __all__ = ["TrackerConfig", "Track", "TrackedObject", "PoseTracker", "TRACK_MODE
 #: detection whose pose is not ok: no track).
 TRACK_MODES = ("new", "tracked", "redetected", "untracked")
 
-_MOTIONS = ("constant_velocity", "static")
+_MOTIONS = ("constant_velocity", "scene", "static")
 _SIZES = ("track", "frame")
+#: ``motion: scene``: a track's table normal enters the camera fit as a second point this far
+#: (m) above its centre (docs/tracking.md: without it two objects cannot fix the camera)
+_NORMAL_LEVER_M = 0.2
+#: ``motion: scene``: frames in a row the camera may be predicted without an estimate before
+#: the world starts again from the camera of the frame
+_MAX_COAST = 3
 
 
 @dataclass(frozen=True)
@@ -168,6 +175,7 @@ class TrackerConfig:
     check_score_margin: float = 0.05
     smoothing: float = 0.0
     size: str = "track"
+    scene_max_residual_m: float = 0.02
 
     def __post_init__(self) -> None:
         for key in ("detect_every", "n_hypotheses", "max_missed", "check_count"):
@@ -176,7 +184,8 @@ class TrackerConfig:
                 raise ConfigError(f"tracker {key} must be an integer >= 1, got {v!r}")
         for key in ("min_iou", "max_centre_distance", "min_centre_distance_m",
                     "search_width_deg", "max_score_drop", "box_margin", "box_margin_m",
-                    "min_height_m", "check_max_deg", "check_score_margin"):
+                    "min_height_m", "check_max_deg", "check_score_margin",
+                    "scene_max_residual_m"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ConfigError(f"tracker {key} must be a number >= 0, got {v!r}")
@@ -249,6 +258,9 @@ class Track:
     last_frame: int
     missed: int = 0
     disagreements: int = 0
+    world_rotation: np.ndarray | None = None
+    world_centre: np.ndarray | None = None
+    world_samples: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -341,6 +353,29 @@ def _plane_in_object(plane: SupportPlane | None, pose: ObjectPose) -> SupportPla
     return plane.moved(R.T, -R.T @ pose.translation)
 
 
+def _table_normal(tr: Track) -> np.ndarray | None:
+    """``(3,)`` the unit normal of the table under ``tr`` in its pose's camera frame, or None."""
+    return None if tr.plane is None else tr.pose.rotation @ tr.plane.normal
+
+
+def _rigid4(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = A, b
+    return T
+
+
+def _start_world(tr: Track, A: np.ndarray, b: np.ndarray) -> None:
+    """``tr``'s world pose from its pose in the camera ``(A, b)`` (``p_cam = A p_world + b``)."""
+    tr.world_rotation = A.T @ tr.pose.rotation
+    tr.world_centre = A.T @ (tr.pose.translation - b)
+    tr.world_samples = 1
+
+
+def _clear_world(tr: Track) -> None:
+    tr.world_rotation = tr.world_centre = None
+    tr.world_samples = 0
+
+
 @dataclass
 class _Job:
     """A track to estimate in this frame: its mask and where it came from."""
@@ -407,6 +442,17 @@ class PoseTracker:
         #: own masks and the refinement of tracked objects), ``estimate`` (the full estimator
         #: on new and re-detected objects), ``total``
         self.timings_ms: dict[str, float] = {}
+        #: ``motion: scene``: ``{frame: (A (3, 3), b (3,))}``, the last frames' camera poses
+        #: relative to the world (``p_cam = A p_world + b``), estimated or predicted
+        self._cameras: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._predicted: tuple[np.ndarray, np.ndarray] | None = None  # this frame's camera
+        self._scene_hyps: set[int] = set()  # tracks whose hypothesis the scene gave
+        self._world_normal: np.ndarray | None = None  # the table's normal (world)
+        self._world_normals = 0
+        self._coasting = 0
+        #: ``motion: scene``: what the last :meth:`update` did with the camera (docs in
+        #: :meth:`_update_scene`)
+        self.scene: dict[str, Any] = {}
 
     # -- the frame loop ---------------------------------------------------------------------
 
@@ -436,6 +482,9 @@ class PoseTracker:
         cfg = self.config
         timings = {"segment": 0.0, "track": 0.0, "estimate": 0.0}
         live = list(self.tracks)
+        if cfg.motion == "scene":
+            self._predicted = self._predict_camera()
+            self._scene_hyps = {tr.id for tr in live if self._scene_hypothesis(tr)}
         hyps = {tr.id: self._hypothesis(tr) for tr in live}
 
         if dets is None and (not live or any(tr.missed for tr in live)
@@ -524,6 +573,8 @@ class PoseTracker:
                                                  dets[k].score))
         timings["estimate"] = 1e3 * (time.perf_counter() - t)
         self.tracks = [tr for tr in self.tracks if tr.missed < cfg.max_missed]
+        if cfg.motion == "scene":
+            self._update_scene({r.track_id: r.mode for r in results if r.track_id is not None})
         results.sort(key=lambda r: (r.track_id is None, r.track_id or 0, r.detection or 0))
         timings["total"] = 1e3 * (time.perf_counter() - t_start)
         self.timings_ms = timings
@@ -562,9 +613,14 @@ class PoseTracker:
         return dets
 
     def _hypothesis(self, tr: Track) -> ObjectPose:
-        """The track's predicted pose in the new frame (constant velocity or static)."""
+        """The track's predicted pose in the new frame (``motion``: its world pose seen from
+        the predicted camera, constant velocity, or static)."""
         R, t = tr.pose.rotation, tr.pose.translation
-        if self.config.motion == "constant_velocity" and tr.previous is not None:
+        if self._scene_hypothesis(tr):
+            assert self._predicted is not None and tr.world_rotation is not None
+            A, b = self._predicted
+            R, t = A @ tr.world_rotation, A @ tr.world_centre + b
+        elif self.config.motion == "constant_velocity" and tr.previous is not None:
             dR = R @ tr.previous.rotation.T
             dt = t - dR @ tr.previous.translation
             R, t = dR @ R, dR @ t + dt
@@ -755,6 +811,161 @@ class PoseTracker:
                 e = pose_error(q, poses[j], is_y_symmetric(cat))
                 out[j] = bool(e.rotation_deg > self.config.check_max_deg)
         return out
+
+    # -- motion: scene ----------------------------------------------------------------------
+
+    def _scene_hypothesis(self, tr: Track) -> bool:
+        """Whether ``tr``'s hypothesis is its world pose seen from the predicted camera."""
+        return (self.config.motion == "scene" and self._predicted is not None
+                and tr.world_rotation is not None and tr.world_centre is not None)
+
+    def _predict_camera(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """This frame's camera ``(A, b)`` (``p_cam = A p_world + b``): the previous frame's
+        moved by the motion between the two frames before (constant velocity; the previous
+        frame's alone when the one before has none), or None when the previous frame has
+        none."""
+        t = self.frame_index - 1
+        if t not in self._cameras:
+            return None
+        A, b = self._cameras[t]
+        if t - 1 not in self._cameras:
+            return A, b
+        A0, b0 = self._cameras[t - 1]
+        o, o0 = -A.T @ b, -A0.T @ b0  # the camera centres (world, m)
+        A1 = (A @ A0.T) @ A
+        return A1, -A1 @ (2 * o - o0)
+
+    def _fit_camera(self, tracks: list[Track]
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(A, b, residuals (N,) m)``: the camera mapping the tracks' world centres onto
+        their centres in this frame (rigid least squares, :func:`~priorpose.geometry.umeyama`;
+        each track's table normal adds a point ``_NORMAL_LEVER_M`` above its centre), or None
+        for fewer than two tracks or centres on one line (the turn about it is not seen)."""
+        if len(tracks) < 2:
+            return None
+        W = np.array([tr.world_centre for tr in tracks])
+        C = np.array([tr.pose.translation for tr in tracks])
+        src, dst = [W], [C]
+        if self._world_normal is not None:
+            for tr, w, c in zip(tracks, W, C):
+                n = _table_normal(tr)
+                if n is not None:
+                    src.append((w + _NORMAL_LEVER_M * self._world_normal)[None])
+                    dst.append((c + _NORMAL_LEVER_M * n)[None])
+        src_a, dst_a = np.concatenate(src), np.concatenate(dst)
+        if len(src_a) < 3 or np.linalg.svd(src_a - src_a.mean(0), compute_uv=False)[1] < 0.01:
+            return None
+        fit = umeyama(src_a, dst_a, with_scale=False)
+        return fit.R, fit.t, np.linalg.norm(W @ fit.R.T + fit.t - C, axis=1)
+
+    def _estimate_camera(self, tracks: list[Track]
+                         ) -> tuple[tuple[np.ndarray, np.ndarray] | None, list[Track],
+                                    list[Track]]:
+        """``(camera or None, inliers, outliers)``: :meth:`_fit_camera` on ``tracks``; while
+        a centre is more than ``scene_max_residual_m`` off the fit, the track whose removal
+        leaves the smallest largest residual is an outlier (an object that moved). Where no
+        consistent fit of two or more tracks is left, every track is an outlier; where the fit
+        is not defined (fewer than two tracks, one line), none is."""
+        gate = self.config.scene_max_residual_m
+        keep: list[Track] = list(tracks)
+        out: list[Track] = []
+        fit = self._fit_camera(keep)
+        if fit is None:
+            return None, [], []
+        while float(fit[2].max()) > gate:
+            best: tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+            if len(keep) > 2:
+                for j in range(len(keep)):
+                    f = self._fit_camera(keep[:j] + keep[j + 1:])
+                    if f is not None and (best is None or f[2].max() < best[1][2].max()):
+                        best = (j, f)
+            if best is None:
+                return None, [], out + keep
+            out.append(keep.pop(best[0]))
+            fit = best[1]
+        return (fit[0], fit[1]), keep, out
+
+    def _update_scene(self, modes: dict[int, str]) -> None:
+        """``motion: scene``, after a frame: estimate its camera from the tracks found in it,
+        then update their world poses (``modes``: how each track's pose was obtained).
+
+        Sets :attr:`scene`: ``camera`` (``(4, 4)`` ``T_cam_from_world`` of this frame, or None
+        where nothing was found), ``estimated`` (fitted on ``objects`` tracks, not predicted),
+        ``outliers`` (the ids of tracks that did not fit: moved objects, re-anchored),
+        ``coasting`` (frames in a row predicted), ``new_world`` (the world started again
+        from this camera)."""
+        t = self.frame_index
+        found = [tr for tr in self.tracks if tr.last_frame == t]
+        info: dict[str, Any] = {"camera": None, "estimated": False, "objects": 0,
+                                "outliers": [], "coasting": 0, "new_world": False}
+        self.scene = info
+        cam: tuple[np.ndarray, np.ndarray] | None = None
+        inliers: list[Track] = []
+        if self._cameras:
+            anchored = [tr for tr in found if tr.world_centre is not None]
+            cam, inliers, outliers = self._estimate_camera(anchored)
+            info["outliers"] = sorted(tr.id for tr in outliers)
+            for tr in outliers:  # it moved: it starts again from this frame's camera
+                _clear_world(tr)
+        estimated = cam is not None
+        if estimated:
+            self._coasting = 0
+        elif self._predicted is not None and self._coasting < _MAX_COAST and self._cameras:
+            cam = self._predicted  # no estimate: the camera goes on as it went
+            self._coasting += 1
+            for tr in found:  # ... and each found track starts again from it
+                _clear_world(tr)
+        elif found:  # a new world: this camera
+            for tr in self.tracks:
+                _clear_world(tr)
+            self._cameras.clear()
+            self._coasting = 0
+            self._world_normal, self._world_normals = None, 0
+            cam = (np.eye(3), np.zeros(3))
+            info["new_world"] = True
+        else:
+            self._cameras.clear()
+            return
+        A, b = cam
+        self._cameras = {f: c for f, c in self._cameras.items() if f >= t - 1}
+        self._cameras[t] = cam
+        info.update(camera=_rigid4(A, b), estimated=estimated, objects=len(inliers),
+                    coasting=self._coasting)
+        if estimated or info["new_world"]:
+            for tr in inliers + [tr for tr in found if tr.world_centre is None]:
+                self._add_world_normal(A.T @ n if (n := _table_normal(tr)) is not None
+                                       else None)
+        for tr in inliers:
+            self._world_update(tr, A, b, modes.get(tr.id, "tracked"))
+        for tr in found:
+            if tr.world_centre is None:
+                _start_world(tr, A, b)
+
+    def _add_world_normal(self, n: np.ndarray | None) -> None:
+        """Average a track's table normal (world frame) into the world's."""
+        if n is None:
+            return
+        if self._world_normal is not None and n @ self._world_normal < 0:
+            n = -n
+        total = n + (0.0 if self._world_normal is None
+                     else self._world_normals * self._world_normal)
+        self._world_normals += 1
+        self._world_normal = total / np.linalg.norm(total)
+
+    def _world_update(self, tr: Track, A: np.ndarray, b: np.ndarray, mode: str) -> None:
+        """Add this frame's pose of ``tr`` (estimated camera ``(A, b)``) to its world pose:
+        the centre is the mean of its world centres; the rotation is the refined rotation
+        seen from the camera its hypothesis was made with (what the registration changed,
+        without the camera estimate's noise, which would random-walk a yaw the registration
+        cannot see), or from ``A`` after a full estimate."""
+        assert tr.world_centre is not None
+        tr.world_samples += 1
+        c = A.T @ (tr.pose.translation - b)
+        tr.world_centre = tr.world_centre + (c - tr.world_centre) / tr.world_samples
+        if mode == "tracked" and tr.id in self._scene_hyps and self._predicted is not None:
+            tr.world_rotation = self._predicted[0].T @ tr.pose.rotation
+        else:
+            tr.world_rotation = A.T @ tr.pose.rotation
 
     def _accept(self, job: _Job, pose: ObjectPose, mode: str, frame: RGBDFrame,
                 hyps: dict[int, ObjectPose], centre: np.ndarray | None) -> TrackedObject:
