@@ -127,6 +127,8 @@ def _camera_turned_on_frame_2(frames, tracker, deg: float):
     turn = Rotation.from_rotvec(camera.pose.rotation[:, 1] * np.radians(deg)).as_matrix()
     camera.pose = camera.pose.replace(rotation=turn @ camera.pose.rotation)
     camera.previous = None
+    if camera.world_rotation is not None:  # motion: scene: the hypothesis is the world pose
+        camera.world_rotation = tracker.scene["camera"][:3, :3].T @ camera.pose.rotation
     dets, oids = _gt_dets(frames[2])
     return camera, tracker.update(frames[2].frame, dets), oids
 

@@ -3,11 +3,12 @@
 A :class:`PoseTracker` wraps a :class:`~priorpose.estimator.PoseEstimator` and is fed the
 frames of one camera in order (``for item in source: tracker.update(item.frame)``). Per frame:
 
-1. **Hypotheses.** Each live track predicts its pose in the new frame: its last pose
-   (``motion: static``) or that pose moved by its last frame-to-frame motion
-   (``constant_velocity``), translated by the shift of the median of its observed points once
-   its mask in the new frame is known. Its table plane, kept in the object's own frame, moves
-   with it.
+1. **Hypotheses.** Each live track predicts its pose in the new frame: its world pose seen
+   from the camera predicted for the frame (``motion: scene``, below), its last pose
+   (``static``, and ``scene`` where the camera is not known) or that pose moved by its last
+   frame-to-frame motion (``constant_velocity``), translated by the shift of the median of its
+   observed points once its mask in the new frame is known. Its table plane, kept in the
+   object's own frame, moves with it.
 2. **Masks.** Detections come from the caller, or from the estimator's segmenter every
    ``detect_every`` frames (and on every frame while no track is followed or one is lost). On
    a frame with detections, tracks and detections are associated one to one (Hungarian,
@@ -43,6 +44,28 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
 6. **Lost tracks**: a track that is looked for (on a frame with detections, or by its own
    mask) and not found is missed; after ``max_missed`` misses in a row it is dropped. Track
    ids count up from 0 and are never reused.
+
+7. **The scene's camera** (``motion: scene``): the objects on a table stay put while the
+   camera moves, so the camera's motion is estimated from the tracks themselves. The world
+   frame is the camera of the frame the tracker started in (or started again in); each track
+   keeps a world pose (``Track.world_rotation``, ``world_centre``). After a frame, the camera
+   ``p_cam = A p_world + b`` is the rigid least-squares fit
+   (:func:`~priorpose.geometry.umeyama`) of the found tracks' world centres onto their pose
+   translations in the frame (model centres, not observed points: the median of a surface of
+   revolution's points leans toward the camera and turns with it), each track's table normal
+   entering as a point ``_NORMAL_LEVER_M`` above its centre (so two objects fix the camera).
+   A track more than ``scene_max_residual_m`` off the fit is an outlier (an object that was
+   moved: the one whose removal leaves the smallest largest residual, while three or more
+   remain; with two, both): it starts its world pose again from the camera. A frame without
+   a fit (fewer than two anchored tracks, or an inconsistent pair) predicts its camera, for up
+   to ``_MAX_COAST`` frames, after which the world starts again from the frame's camera (one
+   object alone: the hypotheses are then exactly ``static``'s). The camera of the next frame
+   is predicted at constant velocity from the last two. A track's world centre is the mean of
+   its world centres; its world rotation is its refined rotation seen from the *predicted*
+   camera its hypothesis was made with, so a turn the registration cannot see (a mug's body
+   about its axis) keeps its world yaw instead of its camera-frame yaw, without the camera
+   estimate's noise random-walking it (after a full estimate: seen from the estimated
+   camera). :attr:`PoseTracker.scene` says what the last frame did.
 
 Each returned pose carries ``extras["track"]``: ``id``, ``mode`` (one of
 :data:`TRACK_MODES`), ``age`` (frames since the track started) and ``fit_score``.
@@ -129,10 +152,11 @@ class TrackerConfig:
             its size on each side ...
         box_margin_m: ... plus this (m) ...
         min_height_m: ... without the pixels less than this above the table (m).
-        motion: ``"static"`` (the hypothesis is the last pose, moved as the observed points
-            moved) or ``"constant_velocity"`` (the last pose moved by the last frame-to-frame
-            motion first); static measured better on the rendered sequences
-            (docs/tracking.md).
+        motion: ``"scene"`` (the hypothesis is the track's world pose seen from the camera
+            predicted from the tracked objects' motion: module docstring, step 7; static where
+            the camera is not known), ``"static"`` (the last pose, moved as the observed
+            points moved) or ``"constant_velocity"`` (the last pose moved by the last
+            frame-to-frame motion first); docs/tracking.md has the measurements.
         check_every: every ``check_every``-th frame the backend alone (the network, without
             the refiner) re-estimates the tracked objects, and one whose rotation it puts more
             than ``check_max_deg`` from the tracked pose at ``check_count`` checks in a row is
@@ -152,6 +176,8 @@ class TrackerConfig:
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
             full estimate (an object keeps its size; the refiner re-measures it per frame);
             ``"frame"``: the frame's own measurement.
+        scene_max_residual_m: ``motion: scene``: a track whose centre is more than this (m)
+            off the camera fit of the others moved, and is re-anchored.
     """
 
     detect_every: int = 5
@@ -168,7 +194,7 @@ class TrackerConfig:
     box_margin: float = 0.1
     box_margin_m: float = 0.01
     min_height_m: float = 0.006
-    motion: str = "static"
+    motion: str = "scene"
     check_every: int = 0
     check_max_deg: float = 15.0
     check_count: int = 2
@@ -243,6 +269,11 @@ class Track:
         start_frame: the tracker frame it started in; ``last_frame``: where it was last found.
         missed: looked for and not found this many times in a row.
         disagreements: network checks in a row that put it elsewhere (``check_every``).
+        world_rotation: ``motion: scene``: ``(3, 3)`` its rotation in the world frame (NOCS
+            to world; the world is the camera frame the scene estimate started in), or None
+            while it has no world pose.
+        world_centre: ``(3,)`` its centre (pose translation) in the world frame (m), the mean
+            of ``world_samples`` frames' since it was anchored, or None.
     """
 
     id: int
@@ -450,8 +481,11 @@ class PoseTracker:
         self._world_normal: np.ndarray | None = None  # the table's normal (world)
         self._world_normals = 0
         self._coasting = 0
-        #: ``motion: scene``: what the last :meth:`update` did with the camera (docs in
-        #: :meth:`_update_scene`)
+        #: ``motion: scene``: the last :meth:`update`'s camera: ``camera`` (``(4, 4)``
+        #: ``T_cam_from_world``; None where no track was found), ``estimated`` (fitted to
+        #: ``objects`` tracks' centres, not predicted), ``outliers`` (ids of the tracks off the
+        #: fit: moved objects, re-anchored), ``coasting`` (frames in a row predicted),
+        #: ``new_world`` (the world started again from this camera); empty for other motions
         self.scene: dict[str, Any] = {}
 
     # -- the frame loop ---------------------------------------------------------------------
