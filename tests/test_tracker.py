@@ -1,7 +1,8 @@
 """``PoseTracker`` on a short rendered sequence (a camera circling a table): track ids stay
 stable, poses follow the ground truth, an object that is lost or whose hypothesis goes wrong
 is re-detected, the segmenter-free frames follow objects by their own masks; typed errors;
-``predict --frames --track``; the tracking benchmark's metrics."""
+``predict --frames --track``; the tracking benchmark's metrics; ``motion: scene`` (the camera
+from the objects): a turn-blind yaw kept in the world, a moved object, one object alone."""
 
 from __future__ import annotations
 
