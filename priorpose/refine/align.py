@@ -17,8 +17,9 @@ handle). For each object, around the input pose ``(R0, t0, s0)``:
    spread over ``±width``, or the full circle (``n_full``) when the width reaches
    ``full_circle_deg``. Objects symmetric about y get one (their yaw is not observable).
 4. **Registration and score** of each hypothesis with the shared aligner
-   (:class:`~priorpose.refine.shape_fit.ShapeAligner`: rigid then scaled ICP, fitness, RMSE and
-   the free-space/visibility term), plus ``agreement_weight`` times the backend's agreement
+   (:class:`~priorpose.refine.shape_fit.ShapeAligner`: rigid ICP, finished upright about the
+   table normal for an object snapped to it (``registration``); fitness, RMSE and the
+   free-space/visibility term), plus ``agreement_weight`` times the backend's agreement
    ``exp(-angle(R, R0)^2 / (2 width^2))``. The input pose, scored the same way with its own
    shape, is a candidate too; the best candidate is kept, so the chosen pose never scores below
    the input. A candidate that moved more than ``width + max_extra_rotation_deg`` from the input
@@ -132,6 +133,14 @@ class AlignConfig:
             a voxel grid sized to about ``max_points``: independent of the backend's point
             sample; chosen on val: 5°2cm 76.6 -> 81.9, and half the spread over resamplings)
             or ``"sample"`` (the backend's point sample, as the network saw it).
+        registration: how a hypothesis of an object snapped upright is registered:
+            ``"hybrid"`` (Open3D's rigid ICP at all but the finest distance, the up axis
+            snapped again, then :meth:`~priorpose.refine.shape_fit.ShapeAligner.align_upright`
+            at the finest: a turn about the table normal and a translation only), ``"upright"``
+            (``align_upright`` at every distance: the most precise on val, 5°2cm 84.2 against
+            83.1, and the slowest) or ``"free"`` (rigid ICP, then the snap: before session 7;
+            a prior that differs from the instance tilts the fit and the snap leaves yaw and
+            position fitted to the tilt). Tilted objects always take ``"free"``.
         max_points, min_points, outlier_neighbors, outlier_std_ratio: observed-point cleaning.
         workers: objects refined in parallel threads (Open3D releases the GIL in ICP).
     """
@@ -155,7 +164,7 @@ class AlignConfig:
     rmse_weight: float = 0.5
     free_space_weight: float = 1.0
     observed: str = "mask"
-    registration: str = "upright"
+    registration: str = "hybrid"
     max_points: int = 600
     min_points: int = 30
     outlier_neighbors: int = 20
@@ -169,7 +178,7 @@ class AlignConfig:
         if self.observed not in ("sample", "mask"):
             raise ConfigError(f"observed {self.observed!r} is not valid. Valid: "
                               "['sample', 'mask']")
-        if self.registration not in ("free", "upright"):
+        if self.registration not in ("free", "upright", "hybrid"):
             raise ConfigError(f"registration {self.registration!r} is not valid. Valid: "
                               "['free', 'upright']")
         if self.shape not in ("auto", "prior"):
@@ -342,6 +351,10 @@ class AlignRefiner(Refiner):
             start_R = rotation_about_axis(up, float(yaw)) @ base
             if snapped and cfg.registration == "upright":
                 R, t, scale = aligner.align_upright(start_R, t0, s0, up)
+            elif snapped and cfg.registration == "hybrid":
+                d = cfg.fit_config().icp_distances
+                R, t, scale = aligner.align(start_R, t0, s0, distances=d[:-1], fit_scale=False)
+                R, t, scale = aligner.align_upright(snap_up(R, up), t, s0, up, distances=d[-1:])
             else:
                 R, t, scale = aligner.align(start_R, t0, s0, fit_scale=cfg.fit_scale)
             if snapped:  # stay upright on the table
