@@ -34,7 +34,6 @@ from priorpose.core.frame import RGBDFrame
 from priorpose.core.pose import ObjectPose
 from priorpose.errors import ConfigError
 from priorpose.geometry.pose_update import invert_similarity, split_similarity
-from priorpose.geometry.rotations import rotation_about_axis
 from priorpose.refine.support_plane import SupportPlane
 
 __all__ = ["ShapeFitConfig", "ShapeFit", "ShapeAligner", "clean_points", "frame_with_up",
@@ -286,31 +285,38 @@ class ShapeAligner:
         if self._tree is None:
             self._tree = cKDTree(self.shape)
         u = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+        # a basis (e1, e2) of the plane normal to u: turns about u are 2D rotations there
+        e1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        E = np.stack([e1, np.cross(u, e1)], 1)  # (3, 2)
+        K = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+        K2 = K @ K
         R, t = np.asarray(R0, dtype=np.float64).copy(), np.asarray(t0, dtype=np.float64).copy()
         Q = self.points
+        Qe = Q @ E  # (K, 2) the observed points in the plane
+        shape = float(s0) * self.shape
+        tree, n_iter = self._tree, int(cfg.icp_iterations)
         for dist in dists:
-            last = None
-            for _ in range(int(cfg.icp_iterations)):
-                x = ((Q - t) @ R) / s0  # the observed points in shape units, canonical axes
-                d, j = self._tree.query(x, distance_upper_bound=dist)
-                ok = np.isfinite(d)
-                if ok.sum() < 3:
+            last_rmse, last_fit = -1.0, -1.0
+            for _ in range(n_iter):
+                d, j = tree.query(((Q - t) @ R) / s0, distance_upper_bound=dist)
+                ok = d < np.inf
+                n = int(ok.sum())
+                if n < 3:
                     break
-                rmse = float(np.sqrt(np.mean(d[ok] ** 2)))
-                if last is not None and abs(last[0] - rmse) <= 1e-6 * last[0] and abs(
-                        last[1] - ok.mean()) <= 1e-6:
+                rmse, fit = float(np.sqrt((d[ok] ** 2).mean())), n / len(d)
+                if abs(last_rmse - rmse) <= 1e-6 * last_rmse and abs(last_fit - fit) <= 1e-6:
                     break  # Open3D's criteria: fitness and RMSE no longer change
-                last = (rmse, float(ok.mean()))
-                P = s0 * self.shape[j[ok]] @ R.T + t
-                Qk = Q[ok]
-                pc, qc = P.mean(0), Qk.mean(0)
-                a, b = P - pc, Qk - qc
-                a -= np.outer(a @ u, u)
-                b -= np.outer(b @ u, u)
-                theta = float(np.arctan2(np.cross(a, b).sum(0) @ u, np.einsum("ij,ij->", a, b)))
-                Rt = rotation_about_axis(u, theta)
+                last_rmse, last_fit = rmse, fit
+                P = shape[j[ok]] @ R.T + t  # (n, 3) matched shape points, camera frame
+                qe = Qe[ok]
+                pc, qc = P.mean(0), Q[ok].mean(0)
+                a, b = (P - pc) @ E, qe - qe.mean(0)  # (n, 2) centred, in the plane
+                theta = float(np.arctan2((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum(),
+                                         (a * b).sum()))
+                Rt = np.eye(3) + np.sin(theta) * K + (1.0 - np.cos(theta)) * K2
                 t_new = Rt @ (t - pc) + qc
-                step = max(abs(theta), float(np.linalg.norm(t_new - t)))
+                step = max(abs(theta), float(np.abs(t_new - t).max()))
                 R, t = Rt @ R, t_new
                 if step < 1e-7:
                     break
