@@ -4,7 +4,7 @@ objects, and time the runtimes (``priorpose export``, ``priorpose bench runtime`
 A *model* is named the way every other command names one: an estimator preset or config file
 whose backend has a network (``priorpose``, ``default``, ``priorpose-align``, ...; its
 ``model`` or ``checkpoint`` gives the weights), a registered model name
-(``priorpose.cpu-small-v6``, :mod:`priorpose.models.registry`), or a checkpoint path (an
+(``priorpose.cpu-small-v7``, :mod:`priorpose.models.registry`), or a checkpoint path (an
 inference ``.safetensors``, a checkpoint folder or a run folder; the backend follows the
 checkpoint's variant).
 

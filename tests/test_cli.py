@@ -51,8 +51,8 @@ def test_predict_from_files(tmp_path, capsys):
 
     est = doc["estimator"]
     assert est["priorpose_version"] == __version__ and est["backend"]["name"] == "priorpose"
-    assert est["model"]["name"] == "priorpose-cpu-small-v6" and len(est["model"]["sha256"]) == 64
-    assert est["model"]["model"] == "priorpose.cpu-small-v6"  # the registered name
+    assert est["model"]["name"] == "priorpose-cpu-small-v7" and len(est["model"]["sha256"]) == 64
+    assert est["model"]["model"] == "priorpose.cpu-small-v7"  # the registered name
     assert (tmp_path / "out" / "overlay.png").is_file()
     # the folder opens in the 3D viewer, with the observed points of every object
     assert main(["view", str(tmp_path / "out"), "--out", str(tmp_path / "view.html")]) == 0

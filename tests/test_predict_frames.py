@@ -60,7 +60,7 @@ def test_folder_stream_writes_a_record_per_frame_and_survives_a_bad_frame(scenes
                                      "width": 320, "height": 240}
         assert rec["files"][0].endswith("_color.png") and rec["files"][1].endswith("_depth.png")
         m = rec["estimator"]
-        assert m["model"]["name"] == "priorpose-cpu-small-v6"
+        assert m["model"]["name"] == "priorpose-cpu-small-v7"
         assert m["backend"]["name"] == "priorpose"
         assert len(m["model"]["sha256"]) == 64 and m["priorpose_version"]
         assert [o["detection"] for o in rec["objects"]] == list(range(len(rec["objects"])))

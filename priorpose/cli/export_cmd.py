@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "output difference (exit status 1 above --tolerance).")
     p.add_argument("--model", default="priorpose",
                    help="estimator preset or config whose backend has a network (priorpose, "
-                        "default, ...), a model name (priorpose.cpu-small-v6; `priorpose "
+                        "default, ...), a model name (priorpose.cpu-small-v7; `priorpose "
                         "models`), or a checkpoint file/folder (default: priorpose)")
     p.add_argument("--format", dest="fmt", choices=("onnx", "torchscript"), required=True)
     p.add_argument("--out", default=None,

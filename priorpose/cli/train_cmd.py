@@ -100,7 +100,7 @@ def _add_export(sub) -> None:
     p.add_argument("out", help="output .safetensors file")
     p.add_argument("--fp16", action="store_true", help="store weights as float16")
     p.add_argument("--name", default=None, metavar="FAMILY.TAG",
-                   help="model name written into the header, e.g. priorpose.cpu-small-v6 "
+                   help="model name written into the header, e.g. priorpose.cpu-small-v7 "
                         "(default: the run's, e.g. priorpose.cpu-small)")
     p.set_defaults(func=_run_export)
 

@@ -1,12 +1,12 @@
 """The estimator configuration: which backend, priors, checkpoint and stages to use.
 
 A configuration is a YAML/TOML file, a dict, or a preset name (``priorpose/configs/presets``).
-A named model (``model: priorpose.cpu-small-v6``, :mod:`priorpose.models.registry`) gives the
+A named model (``model: priorpose.cpu-small-v7``, :mod:`priorpose.models.registry`) gives the
 backend, its weights and its observation. Every stage (backend, segmenter, classifier, refine)
 is selected the same way: by a name alone, or by a mapping with ``name`` and the component's
 own parameters::
 
-    model: priorpose.cpu-small-v6
+    model: priorpose.cpu-small-v7
     backend: {name: geometric, icp_iterations: 30}
     segmenter: tabletop
     refine: {name: icp, with_scale: true}
@@ -157,7 +157,7 @@ class EstimatorConfig:
             from priorpose.models.registry import get_model
 
             if not isinstance(kw["model"], str):
-                raise ConfigError(f"model must be a name like 'priorpose.cpu-small-v6', got "
+                raise ConfigError(f"model must be a name like 'priorpose.cpu-small-v7', got "
                                   f"{kw['model']!r}")
             family = get_model(kw["model"]).family
         backend = ComponentConfig.parse(kw.get("backend", family or "geometric"), "backend")
@@ -237,7 +237,7 @@ def available_presets() -> list[str]:
 
 
 def _is_model_name(name: str) -> bool:
-    """``name`` is a registered model (``priorpose.cpu-small-v6``) and not a file."""
+    """``name`` is a registered model (``priorpose.cpu-small-v7``) and not a file."""
     if Path(name).suffix in (".yaml", ".yml", ".toml") or Path(name).expanduser().is_file():
         return False
     from priorpose.models.registry import list_models
@@ -261,7 +261,7 @@ def _read_file(path: Path) -> Any:
 def load_config(cfg: str | Path | Mapping[str, Any] | EstimatorConfig | None = None,
                 **overrides: Any) -> EstimatorConfig:
     """Resolve ``cfg`` (None = the ``default`` preset; a model name such as
-    ``priorpose.cpu-small-v6`` = ``{"model": name}``) and apply top-level ``overrides``.
+    ``priorpose.cpu-small-v7`` = ``{"model": name}``) and apply top-level ``overrides``.
 
     Overrides whose value is None are ignored, so ``checkpoint=args.checkpoint`` keeps the
     config's checkpoint when the option was not given.

@@ -2,7 +2,7 @@
 
 ``PriorPoseNet(ModelConfig)`` maps :class:`~priorpose.models.io.NetInputs` to
 :class:`~priorpose.models.io.NetOutputs` (training ground truth: ``Targets``); named models
-(``priorpose.cpu-small-v6``) and architectures in :mod:`~priorpose.models.registry`; fusion in
+(``priorpose.cpu-small-v7``) and architectures in :mod:`~priorpose.models.registry`; fusion in
 :mod:`~priorpose.models.transformer`, point ops in :mod:`~priorpose.models.ops`; ONNX and
 TorchScript export in :mod:`~priorpose.models.export`.
 """

@@ -7,16 +7,16 @@ observation contract (:class:`~priorpose.observation.ObservationSpec`: the ``n_o
 the SHA-256 of the release, and the category classifier shipped with it. The family is the
 backend that runs it (``priorpose``, ``priorpose-serial``, ``priorpose-noprior``); the tag is
 the architecture (``cpu-small``, ``paper``: no weights, train them) or a release
-(``cpu-small-v6``, the shipped one; ``cpu-small-v5`` and ``cpu-small-v4``, the ones before, kept
+(``cpu-small-v7``, the shipped one; ``cpu-small-v6``, ``-v5`` and ``-v4``, the ones before, kept
 so that a config pinned to one gives the same poses).
 
 One factory, :func:`resolve_network_config` / :func:`create_network`, turns a model section
-(``"priorpose.cpu-small-v6"``, ``{name: priorpose.cpu-small, d_model: 64}``, the older
+(``"priorpose.cpu-small-v7"``, ``{name: priorpose.cpu-small, d_model: 64}``, the older
 ``{preset: cpu-small, variant: serial}`` or a checkpoint's resolved config) into a network for
 training, inference and export; the name goes into every checkpoint's header
 (:func:`~priorpose.train.checkpoint.save_weights`). ``priorpose models`` lists the records.
 
->>> get_model("priorpose.cpu-small-v6").observation
+>>> get_model("priorpose.cpu-small-v7").observation
 ObservationSpec(n_points=512, crop_size=96, outlier_factor=None)
 >>> list_models("*cpu-small*")[:3]
 ['priorpose-noprior.cpu-small', 'priorpose-serial.cpu-small', 'priorpose.cpu-small']
@@ -72,7 +72,7 @@ ARCHITECTURES: Mapping[str, ModelConfig] = MappingProxyType({
 })
 
 #: the model of the ``default`` and ``priorpose`` presets
-DEFAULT_MODEL = "priorpose.cpu-small-v6"
+DEFAULT_MODEL = "priorpose.cpu-small-v7"
 
 
 @dataclass(frozen=True)
@@ -240,7 +240,16 @@ register_model(PretrainedModel(
                         "b381c6ab7419122bfad773dc70b0372b90d0a38db07f33cadc04b451d5b52982"),
     classifier=WeightsFile("classifier.safetensors",
                            "c050c42e849f2bcf6cbadfe68950a087df10d2dd5302f1155ba15ad84a913933"),
-    description="shipped: v5 trained for 48k more samples, 376k in all (docs/model_zoo.md)"))
+    description="v5 trained for 48k more samples, 376k in all; shipped in the seventh session "
+                "before v7 (docs/model_zoo.md)"))
+
+register_model(PretrainedModel(
+    "priorpose.cpu-small-v7", ARCHITECTURES["cpu-small"],
+    weights=WeightsFile("priorpose-cpu-small-v7.safetensors",
+                        "41587a7520ddce777461136522e3ae84cbdcbc4d7b99ec19f1e84e68d777572c"),
+    classifier=WeightsFile("classifier.safetensors",
+                           "c050c42e849f2bcf6cbadfe68950a087df10d2dd5302f1155ba15ad84a913933"),
+    description="shipped: v6 trained for 48k more samples, 424k in all (docs/model_zoo.md)"))
 
 
 def resolve_network_config(section: str | Mapping[str, Any]) -> tuple[ModelConfig, str]:
@@ -294,7 +303,7 @@ def check_model_name(name: str, config: Mapping[str, Any]) -> str:
     want = family_of_variant(cfg.variant)
     if family != want or not tag or "." in tag or "/" in tag:
         raise ConfigError(f"model name {name!r} must be {want}.TAG (the network is a "
-                          f"{cfg.variant!r} model), e.g. {want}.cpu-small-v6")
+                          f"{cfg.variant!r} model), e.g. {want}.cpu-small-v7")
     return str(name)
 
 

@@ -432,7 +432,7 @@ def export_inference(
         max_mib: refuse to write a file larger than this (the package ships <= 20 MiB);
             None disables the check.
         name: the ``family.tag`` name written into the header (a release:
-            ``priorpose.cpu-small-v6``; the family must run the network's variant); None keeps
+            ``priorpose.cpu-small-v7``; the family must run the network's variant); None keeps
             the run's header name (``priorpose.cpu-small``), if it has one.
 
     Raises:
