@@ -11,7 +11,7 @@ from priorpose.checks import check_shape
 from priorpose.core.camera import CameraIntrinsics
 from priorpose.errors import InvalidInputError
 
-__all__ = ["RGBDFrame", "decode_encoded_depth", "ENCODED_DEPTH_MISSING"]
+__all__ = ["RGBDFrame", "decode_encoded_depth", "depth_is_valid", "ENCODED_DEPTH_MISSING"]
 
 # Depth beyond this (in metres) almost certainly means millimetres were passed as metres.
 _MAX_PLAUSIBLE_DEPTH_M = 20.0
@@ -34,6 +34,13 @@ def decode_encoded_depth(img: np.ndarray) -> np.ndarray:
     d = img[..., 1].astype(np.uint32) * 256 + img[..., 0].astype(np.uint32)
     d[d == ENCODED_DEPTH_MISSING] = 0
     return d.astype(np.uint16)
+
+
+def depth_is_valid(depth: np.ndarray) -> np.ndarray:
+    """Bool of ``depth``'s shape: True where a depth value (m) is measured, finite and positive
+    (0 or NaN marks missing depth). For a window of a frame, ``depth_is_valid(frame.depth[w])``
+    reads only the window."""
+    return np.isfinite(depth) & (depth > 0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,8 +107,8 @@ class RGBDFrame:
 
     @property
     def valid_depth(self) -> np.ndarray:
-        """``(H, W)`` bool, True where depth is finite and positive."""
-        return np.isfinite(self.depth) & (self.depth > 0)
+        """``(H, W)`` bool, True where depth is finite and positive (:func:`depth_is_valid`)."""
+        return depth_is_valid(self.depth)
 
     @classmethod
     def from_arrays(

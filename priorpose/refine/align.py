@@ -44,7 +44,7 @@ import numpy as np
 
 from priorpose.backends.base import ObservationBatch, Refiner
 from priorpose.core.detection import Detection
-from priorpose.core.frame import RGBDFrame
+from priorpose.core.frame import RGBDFrame, depth_is_valid
 from priorpose.core.pose import ObjectPose
 from priorpose.core.prior import CategoryPrior
 from priorpose.errors import ConfigError
@@ -82,7 +82,7 @@ def mask_points(frame: RGBDFrame, mask: np.ndarray, max_points: int) -> np.ndarr
     y0, x0 = rows[0], cols[0]
     window = np.s_[y0:rows[-1] + 1, x0:cols[-1] + 1]  # the mask's box: the rest is empty
     d = frame.depth[window]
-    vs, us = np.nonzero(mask[window] & np.isfinite(d) & (d > 0))
+    vs, us = np.nonzero(mask[window] & depth_is_valid(d))
     z = d[vs, us]
     vs, us = vs + y0, us + x0
     pts = frame.intrinsics.backproject(us, vs, z).astype(np.float64)
@@ -180,7 +180,7 @@ class AlignConfig:
                               "['sample', 'mask']")
         if self.registration not in ("free", "upright", "hybrid"):
             raise ConfigError(f"registration {self.registration!r} is not valid. Valid: "
-                              "['free', 'upright']")
+                              "['free', 'upright', 'hybrid']")
         if self.shape not in ("auto", "prior"):
             raise ConfigError(f"shape {self.shape!r} is not valid. Valid: ['auto', 'prior']")
         for key in ("n_local", "n_full", "workers"):
@@ -352,7 +352,7 @@ class AlignRefiner(Refiner):
             if snapped and cfg.registration == "upright":
                 R, t, scale = aligner.align_upright(start_R, t0, s0, up)
             elif snapped and cfg.registration == "hybrid":
-                d = cfg.fit_config().icp_distances
+                d = aligner.config.icp_distances
                 R, t, scale = aligner.align(start_R, t0, s0, distances=d[:-1], fit_scale=False)
                 R, t, scale = aligner.align_upright(snap_up(R, up), t, s0, up, distances=d[-1:])
             else:

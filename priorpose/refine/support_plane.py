@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import binary_dilation
 
-from priorpose.core.frame import RGBDFrame
+from priorpose.core.frame import RGBDFrame, depth_is_valid
 from priorpose.geometry.plane import fit_plane_ransac, least_squares_plane
 
 __all__ = ["SupportPlane", "estimate_support_plane", "refit_support_plane", "refit_plane",
@@ -53,8 +53,8 @@ def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray,
     y0, y1 = max(0, int(rows[0] - margin * h)), min(H, int(rows[-1] + 1 + margin * h))
     x0, x1 = max(0, int(cols[0] - margin * w)), min(W, int(cols[-1] + 1 + margin * w))
     # the ring: the window minus the dilated mask, with valid depth (computed on the window only)
-    d = frame.depth[y0:y1, x0:x1]
-    ring = ~binary_dilation(mask[y0:y1, x0:x1], iterations=3) & np.isfinite(d) & (d > 0)
+    ring = ~binary_dilation(mask[y0:y1, x0:x1], iterations=3) & depth_is_valid(
+        frame.depth[y0:y1, x0:x1])
     vs, us = np.nonzero(ring)
     vs, us = vs + y0, us + x0
     if vs.size < 50:
