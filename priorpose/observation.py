@@ -15,6 +15,7 @@ from PIL import Image
 
 from priorpose.checks import check_shape
 from priorpose.core.camera import CameraIntrinsics
+from priorpose.core.frame import depth_is_valid, mask_window
 from priorpose.errors import ConfigError
 
 __all__ = ["ObservationSpec", "ObjectObservation", "square_crop_window", "extract_observation"]
@@ -77,11 +78,15 @@ class ObjectObservation:
     n_valid: int
 
 
-def square_crop_window(mask: np.ndarray, max_side: int = 440) -> np.ndarray:
-    """``(4,)`` ``(x1, y1, x2, y2)`` square window around a non-empty ``(H, W)`` mask."""
+def square_crop_window(mask: np.ndarray, max_side: int = 440,
+                       box: tuple[slice, slice] | None = None) -> np.ndarray:
+    """``(4,)`` ``(x1, y1, x2, y2)`` square window around a non-empty ``(H, W)`` mask (``box``:
+    its :func:`~priorpose.core.frame.mask_window`, when the caller has it)."""
     H, W = mask.shape
-    ys, xs = np.nonzero(mask)
-    y1, y2, x1, x2 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    box = mask_window(mask) if box is None else box
+    if box is None:
+        raise ValueError("square_crop_window needs a mask with at least one True pixel")
+    y1, y2, x1, x2 = box[0].start, box[0].stop, box[1].start, box[1].stop
     side = min((max(y2 - y1, x2 - x1) // 40 + 1) * 40, max_side, H, W)
     cy, cx = (y1 + y2) // 2, (x1 + x2) // 2
     top = int(np.clip(cy - side // 2, 0, H - side))
@@ -127,8 +132,12 @@ def extract_observation(
     check_shape(depth, "H W", name="depth", dims=dims)
     check_shape(mask, "H W", name="mask", dims=dims)
     rng = rng if rng is not None else np.random.default_rng(0)
-    valid = mask & np.isfinite(depth) & (depth > 0)
-    vs, us = np.nonzero(valid)
+    box = mask_window(mask)
+    if box is None:
+        return None
+    # the mask's box only (the same pixels, in the same order, as the whole image)
+    vs, us = np.nonzero(mask[box] & depth_is_valid(depth[box]))
+    vs, us = vs + box[0].start, us + box[1].start
     if outlier_factor is not None and vs.size >= max(min_points, 1):
         keep = _inliers(intrinsics.backproject(us, vs, depth[vs, us]), outlier_factor)
         vs, us = vs[keep], us[keep]
@@ -141,7 +150,7 @@ def extract_observation(
         pick = np.concatenate([np.arange(n_valid), rng.choice(n_valid, n_points - n_valid)])
     u, v = us[pick], vs[pick]
     points = intrinsics.backproject(u, v, depth[v, u]).astype(np.float32)
-    window = square_crop_window(mask)
+    window = square_crop_window(mask, box=box)
     x1, y1, x2, _ = (int(a) for a in window)
     side = x2 - x1
     patch = color[y1 : y1 + side, x1 : x1 + side]

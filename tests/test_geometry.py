@@ -74,6 +74,37 @@ def test_observation_points_and_crop_indices():
     assert o2 is not None and o2.points.shape == (16, 3) and o2.n_valid == 5
 
 
+def test_observation_reads_the_masks_box_as_the_whole_image():
+    """The points, pixels and crop equal those of a whole-image read (np.nonzero over the
+    full frame), for masks at the image border, in several pieces, with missing depth."""
+    rng = np.random.default_rng(3)
+    K = CameraIntrinsics(100, 100, 49.5, 39.5, 100, 80)
+    depth = rng.uniform(0.4, 0.9, (80, 100)).astype(np.float32)
+    depth[rng.random((80, 100)) < 0.1] = 0.0
+    depth[rng.random((80, 100)) < 0.05] = np.nan
+    color = rng.integers(0, 255, (80, 100, 3), dtype=np.uint8)
+    masks = [np.zeros((80, 100), bool) for _ in range(3)]
+    masks[0][0:25, 70:100] = True  # the top-right corner
+    masks[1][50:80, 0:12] = True
+    masks[1][10:20, 40:60] = True  # two pieces
+    masks[2][rng.random((80, 100)) < 0.02] = True  # scattered pixels
+    for mask in masks:
+        obs = extract_observation(color, depth, K, mask, n_points=64, crop_size=32)
+        vs, us = np.nonzero(mask & np.isfinite(depth) & (depth > 0))
+        pick = np.random.default_rng(0).choice(vs.size, 64, replace=False)
+        assert obs.n_valid == vs.size
+        np.testing.assert_array_equal(obs.pixels, np.stack([us[pick], vs[pick]], -1))
+        np.testing.assert_array_equal(
+            obs.points, K.backproject(us[pick], vs[pick], depth[vs[pick], us[pick]])
+            .astype(np.float32))
+        ys, xs = np.nonzero(mask)
+        x1, y1, x2, y2 = square_crop_window(mask)
+        assert x1 <= xs.min() and y1 <= ys.min() or x2 - x1 == 80  # capped at the image side
+    assert extract_observation(color, depth, K, np.zeros((80, 100), bool)) is None
+    with pytest.raises(ValueError, match="at least one True pixel"):
+        square_crop_window(np.zeros((80, 100), bool))
+
+
 def test_outlier_removal_drops_background_bleed_and_keeps_the_object():
     K = CameraIntrinsics(100, 100, 49.5, 39.5, 100, 80)
     depth = np.full((80, 100), 0.9, np.float32)  # background 40 cm behind the object

@@ -183,6 +183,19 @@ def test_mask_points_are_a_deterministic_voxel_average_of_the_mask():
     # voxel means stay inside the object's box, and the few-pixel case returns every pixel
     assert np.all(pts >= every.min(0) - 1e-9) and np.all(pts <= every.max(0) + 1e-9)
     assert len(mask_points(scene.frame, mask, 10 ** 6)) == len(every)
+    # the same cells as a plain np.unique grouping of the whole image's pixels (the function
+    # reads the mask's box only and counts cells with a histogram: neither may change them)
+    for max_points in (400, 150, 37):
+        cell = float(np.ptp(every, axis=0).max()) / np.sqrt(max_points)
+        while True:
+            k = np.floor((every - every.min(0)) / cell).astype(np.int64)
+            _, inv, counts = np.unique(k, axis=0, return_inverse=True, return_counts=True)
+            if len(counts) <= max_points:
+                break
+            cell *= 1.15
+        ref = np.stack([np.bincount(inv.ravel(), every[:, j]) for j in range(3)], 1)
+        np.testing.assert_array_equal(mask_points(scene.frame, mask, max_points),
+                                      ref / counts[:, None])
 
 
 def test_observed_mask_makes_the_refinement_independent_of_the_point_sample():

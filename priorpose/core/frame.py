@@ -11,7 +11,8 @@ from priorpose.checks import check_shape
 from priorpose.core.camera import CameraIntrinsics
 from priorpose.errors import InvalidInputError
 
-__all__ = ["RGBDFrame", "decode_encoded_depth", "depth_is_valid", "ENCODED_DEPTH_MISSING"]
+__all__ = ["RGBDFrame", "decode_encoded_depth", "depth_is_valid", "mask_window",
+           "ENCODED_DEPTH_MISSING"]
 
 # Depth beyond this (in metres) almost certainly means millimetres were passed as metres.
 _MAX_PLAUSIBLE_DEPTH_M = 20.0
@@ -41,6 +42,22 @@ def depth_is_valid(depth: np.ndarray) -> np.ndarray:
     (0 or NaN marks missing depth). For a window of a frame, ``depth_is_valid(frame.depth[w])``
     reads only the window."""
     return np.isfinite(depth) & (depth > 0)
+
+
+def mask_window(mask: np.ndarray) -> tuple[slice, slice] | None:
+    """``(rows, cols)`` slices of the box of a ``(H, W)`` bool mask's True pixels (None when
+    there are none). Everything outside is False, so per-pixel work on a mask reads only
+    ``image[window]``: ``np.nonzero(mask[window])`` plus the window's start gives the full
+    image's ``np.nonzero(mask)``, in the same (row-major) order.
+
+    >>> m = np.zeros((4, 5), bool); m[1, 2] = m[2, 3] = True
+    >>> mask_window(m)
+    (slice(1, 3, None), slice(2, 4, None))
+    """
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if rows.size == 0:
+        return None
+    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
 
 
 @dataclass(frozen=True, eq=False)

@@ -44,7 +44,7 @@ import numpy as np
 
 from priorpose.backends.base import ObservationBatch, Refiner
 from priorpose.core.detection import Detection
-from priorpose.core.frame import RGBDFrame, depth_is_valid
+from priorpose.core.frame import RGBDFrame, depth_is_valid, mask_window
 from priorpose.core.pose import ObjectPose
 from priorpose.core.prior import CategoryPrior
 from priorpose.errors import ConfigError
@@ -76,11 +76,10 @@ def mask_points(frame: RGBDFrame, mask: np.ndarray, max_points: int) -> np.ndarr
     """``(K, 3)`` camera-frame points (m) of every valid depth pixel in ``mask``, averaged on
     a voxel grid whose cell grows until at most ``max_points`` cells remain (deterministic)."""
     mask = np.asarray(mask, dtype=bool)
-    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-    if rows.size == 0:
+    window = mask_window(mask)
+    if window is None:
         return np.zeros((0, 3))
-    y0, x0 = rows[0], cols[0]
-    window = np.s_[y0:rows[-1] + 1, x0:cols[-1] + 1]  # the mask's box: the rest is empty
+    y0, x0 = window[0].start, window[1].start
     d = frame.depth[window]
     vs, us = np.nonzero(mask[window] & depth_is_valid(d))
     z = d[vs, us]
@@ -88,16 +87,30 @@ def mask_points(frame: RGBDFrame, mask: np.ndarray, max_points: int) -> np.ndarr
     pts = frame.intrinsics.backproject(us, vs, z).astype(np.float64)
     if len(pts) <= max_points:
         return pts
-    lo = pts.min(0)
-    extent = float(np.ptp(pts, axis=0).max())
+    # per coordinate (contiguous 1-D arrays: numpy's axis-0 reductions of (N, 3) are ~10x slower)
+    cols = np.ascontiguousarray(pts.T)
+    lo = cols.min(1)
+    extent = float((cols.max(1) - lo).max())
     cell = extent / np.sqrt(max_points)  # a depth image is a surface: ~ (extent / cell)^2
     while True:
-        k = np.floor((pts - lo) / cell).astype(np.int64)
-        n = k.max(0) + 1
-        keys = (k[:, 0] * n[1] + k[:, 1]) * n[2] + k[:, 2]  # one integer per voxel, x-major
-        _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-        if len(counts) <= max_points:
-            sums = np.stack([np.bincount(inverse, pts[:, j], len(counts)) for j in range(3)], 1)
+        k = np.floor((cols - lo[:, None]) / cell).astype(np.int64)
+        n = k.max(1) + 1
+        keys = (k[0] * n[1] + k[1]) * n[2] + k[2]  # one integer per voxel, x-major
+        if int(n.prod()) <= 8 * len(keys) + 4096:
+            # a dense histogram (the grid is ~sqrt(max_points) cells a side): np.unique's
+            # result without its sort; cells in increasing key order, as np.unique's
+            counts = np.bincount(keys)
+            occupied = counts > 0
+            if int(occupied.sum()) <= max_points:
+                inverse = (np.cumsum(occupied) - 1)[keys]
+                counts = counts[occupied]
+            else:
+                inverse = None
+        else:
+            _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+            inverse = inverse if len(counts) <= max_points else None
+        if inverse is not None:
+            sums = np.stack([np.bincount(inverse, c, len(counts)) for c in cols], 1)
             return sums / counts[:, None]
         cell *= 1.15
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import binary_dilation
 
-from priorpose.core.frame import RGBDFrame, depth_is_valid
+from priorpose.core.frame import RGBDFrame, depth_is_valid, mask_window
 from priorpose.geometry.plane import fit_plane_ransac, least_squares_plane
 
 __all__ = ["SupportPlane", "estimate_support_plane", "refit_support_plane", "refit_plane",
@@ -45,13 +45,14 @@ def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray,
     """``(K, 3)`` depth points around the mask (camera, m): the mask's box grown by ``margin``
     times its size on each side, minus the mask dilated by 3 px, within twice the object's
     extent of it, at most ``max_points`` (a random subset); None with fewer than 50."""
-    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-    if rows.size == 0 or len(object_points) < 3:
+    box = mask_window(mask)
+    if box is None or len(object_points) < 3:
         return None
     H, W = mask.shape
-    h, w = rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1
-    y0, y1 = max(0, int(rows[0] - margin * h)), min(H, int(rows[-1] + 1 + margin * h))
-    x0, x1 = max(0, int(cols[0] - margin * w)), min(W, int(cols[-1] + 1 + margin * w))
+    (r0, r1), (c0, c1) = (box[0].start, box[0].stop), (box[1].start, box[1].stop)
+    h, w = r1 - r0, c1 - c0
+    y0, y1 = max(0, int(r0 - margin * h)), min(H, int(r1 + margin * h))
+    x0, x1 = max(0, int(c0 - margin * w)), min(W, int(c1 + margin * w))
     # the ring: the window minus the dilated mask, with valid depth (computed on the window only)
     ring = ~binary_dilation(mask[y0:y1, x0:x1], iterations=3) & depth_is_valid(
         frame.depth[y0:y1, x0:x1])

@@ -33,4 +33,6 @@ def test_two_thread_gradients_are_bitwise_repeatable():
     runs = [_grads(1, 2) for _ in range(3)]
     for other in runs[1:]:
         for name, g in runs[0].items():
-            assert torch.equal(g, other[name]), name
+            assert torch.equal(g, other[name]), (
+                f"{name}: max |diff| {(g - other[name]).abs().max().item():.3g}, threads "
+                f"{torch.get_num_threads()}, {torch.__config__.parallel_info().splitlines()[:6]}")
