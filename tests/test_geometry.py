@@ -125,3 +125,24 @@ def test_outlier_removal_drops_background_bleed_and_keeps_the_object():
     exact = extract_observation(color, depth, K, obj, n_points=300, crop_size=40,
                                 outlier_factor=3.0)
     assert exact is not None and exact.n_valid == obj.sum()
+
+
+def test_ransac_plane_finds_the_table_among_outliers_whatever_the_chunking():
+    from priorpose.geometry.plane import fit_plane_ransac
+
+    rng = np.random.default_rng(5)
+    n_table = 1200
+    table = np.c_[rng.uniform(-0.3, 0.3, (n_table, 2)), 0.1 + rng.normal(0, 0.001, n_table)]
+    clutter = rng.uniform([-0.3, -0.3, 0.1], [0.3, 0.3, 0.4], (800, 3))
+    pts = np.concatenate([table, clutter])[rng.permutation(2000)]
+    is_table = np.abs(pts[:, 2] - 0.1) < 0.004
+    fits = [fit_plane_ransac(pts, 0.004, 200, np.random.default_rng(1), chunk=c,
+                             max_score_points=m) for c, m in ((64, 5000), (7, 5000), (200, 5000))]
+    fit = fits[0]
+    normal = fit.normal * np.sign(fit.normal[2])
+    assert np.degrees(np.arccos(min(1.0, normal[2]))) < 0.5
+    assert abs(-fit.offset * np.sign(fit.normal[2]) - 0.1) < 0.001
+    assert (fit.inliers == is_table).mean() > 0.99
+    for other in fits[1:]:  # the chunk size only changes how the scores are computed
+        np.testing.assert_array_equal(other.normal, fit.normal)
+        np.testing.assert_array_equal(other.inliers, fit.inliers)

@@ -87,20 +87,22 @@ def fit_plane_ransac(
     offsets = -np.einsum("ij,ij->i", normals, a[good])
     counts = np.empty(len(normals), dtype=np.int64)
     errs = np.empty(len(normals))
-    # one (P, chunk) buffer for every chunk: fresh temporaries of this size cost more in
-    # page faults than the arithmetic
-    buf = np.empty((len(score_pts), min(chunk, len(normals))))
+    # one (chunk, P) buffer for every chunk: fresh temporaries of this size cost more in
+    # page faults than the arithmetic; a hypothesis per row, so that the sums over the points
+    # run along contiguous memory
+    buf = np.empty((min(chunk, len(normals)), len(score_pts)))
+    score_t = np.ascontiguousarray(score_pts.T)
     for s in range(0, len(normals), chunk):
         e = min(s + chunk, len(normals))
-        dist = buf[:, :e - s]
-        np.matmul(score_pts, normals[s:e].T, out=dist)
-        np.add(dist, offsets[s:e], out=dist)
-        np.abs(dist, out=dist)  # (P, h) point-plane distances
+        dist = buf[:e - s]
+        np.matmul(normals[s:e], score_t, out=dist)
+        np.add(dist, offsets[s:e, None], out=dist)
+        np.abs(dist, out=dist)  # (h, P) point-plane distances
         inl = dist < threshold
-        c = np.count_nonzero(inl, axis=0)
+        c = np.count_nonzero(inl, axis=1)
         np.multiply(dist, inl, out=dist)
         counts[s:e] = c
-        errs[s:e] = np.where(c > 0, dist.sum(axis=0) / np.maximum(c, 1), np.inf)
+        errs[s:e] = np.where(c > 0, dist.sum(axis=1) / np.maximum(c, 1), np.inf)
     # the most inliers, then the smallest mean inlier distance; the first such on a tie
     top = np.flatnonzero(counts == counts.max())
     best = int(top[np.argmin(errs[top])])

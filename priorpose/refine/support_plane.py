@@ -53,9 +53,13 @@ def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray,
     h, w = r1 - r0, c1 - c0
     y0, y1 = max(0, int(r0 - margin * h)), min(H, int(r1 + margin * h))
     x0, x1 = max(0, int(c0 - margin * w)), min(W, int(c1 + margin * w))
-    # the ring: the window minus the dilated mask, with valid depth (computed on the window only)
-    ring = ~binary_dilation(mask[y0:y1, x0:x1], iterations=3) & depth_is_valid(
-        frame.depth[y0:y1, x0:x1])
+    # the ring: the window minus the dilated mask, with valid depth (computed on the window
+    # only; the dilation on the mask's box grown by its 3 px, the only pixels it can reach)
+    grown = np.zeros((y1 - y0, x1 - x0), dtype=bool)
+    g0, g1 = max(y0, r0 - 3), min(y1, r1 + 3)
+    f0, f1 = max(x0, c0 - 3), min(x1, c1 + 3)
+    grown[g0 - y0:g1 - y0, f0 - x0:f1 - x0] = binary_dilation(mask[g0:g1, f0:f1], iterations=3)
+    ring = ~grown & depth_is_valid(frame.depth[y0:y1, x0:x1])
     vs, us = np.nonzero(ring)
     vs, us = vs + y0, us + x0
     if vs.size < 50:
