@@ -192,6 +192,25 @@ def test_predict_without_detections_uses_segmenter(prior_dir, small_camera):
         est.predict(frame)  # class-agnostic detections and no classifier: clear error
 
 
+def test_dotted_overrides_set_one_parameter_of_a_section():
+    cfg = load_config("default", **{"refine.registration": "upright", "refine.workers": 2})
+    assert cfg.refine.name == "align"  # the section's other keys stay
+    assert cfg.refine.params == {"registration": "upright", "workers": 2}
+    assert load_config("default").refine.params == {}  # the preset itself is untouched
+    # a stage given by name becomes a mapping; a plain key still replaces the whole section
+    assert load_config({"model": "priorpose.cpu-small-v7", "refine": "icp"},
+                       **{"refine.with_scale": True}).refine.params == {"with_scale": True}
+    assert load_config("default", refine={"name": "icp"}).refine.params == {}
+    with pytest.raises(ConfigError, match="min_points is int"):
+        load_config("default", **{"min_points.x": 1})
+    with pytest.raises(ConfigError, match="empty part"):
+        load_config("default", **{"refine..x": 1})
+    with pytest.raises(ConfigError, match="registration 'bogus' is not valid"):
+        PoseEstimator.from_config("default", **{"refine.registration": "bogus"})
+    with pytest.raises(ConfigError, match=r"unknown parameter\(s\) \['workerz'\]"):
+        PoseEstimator.from_config("default", **{"refine.workerz": 2})
+
+
 def test_none_overrides_keep_config_values(tmp_path):
     cfg = tmp_path / "c.yaml"
     cfg.write_text("backend: centroid\ncheckpoint: w.safetensors\n")

@@ -63,8 +63,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                         "(||t||, m); EDGES comma-separated, bins [lo, hi); repeatable, e.g. "
                         "visibility:0,0.4,0.7,1.01 distance:0,0.6,0.8,10")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="with --data: override a top-level estimator config key, value parsed "
-                        "as YAML, e.g. --set outlier_factor=2.5 (repeatable)")
+                   help="with --data: override an estimator config key, value parsed as YAML, "
+                        "e.g. --set outlier_factor=2.5, or one parameter of a stage, e.g. "
+                        "--set refine.registration=upright (repeatable)")
     p.add_argument("--view-points", type=int, default=256, metavar="N",
                    help="with --data and --out: save N observed and N shape points per object "
                         "to view.npz for `priorpose view` (about 3 KiB per object; 0: none)")
@@ -73,7 +74,8 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
-    """``["key=value", ...]`` -> ``{key: yaml value}`` for top-level estimator config keys."""
+    """``["key=value", ...]`` -> ``{key: yaml value}`` for estimator config keys (a dotted
+    key, ``refine.workers``, sets one parameter of a section: :func:`load_config`)."""
     import yaml
 
     out: dict[str, Any] = {}

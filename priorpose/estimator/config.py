@@ -261,7 +261,9 @@ def _read_file(path: Path) -> Any:
 def load_config(cfg: str | Path | Mapping[str, Any] | EstimatorConfig | None = None,
                 **overrides: Any) -> EstimatorConfig:
     """Resolve ``cfg`` (None = the ``default`` preset; a model name such as
-    ``priorpose.cpu-small-v7`` = ``{"model": name}``) and apply top-level ``overrides``.
+    ``priorpose.cpu-small-v7`` = ``{"model": name}``) and apply ``overrides``: top-level keys
+    replace the config's values; a dotted key (``refine.workers``) sets one parameter of a
+    section and keeps its other keys.
 
     Overrides whose value is None are ignored, so ``checkpoint=args.checkpoint`` keeps the
     config's checkpoint when the option was not given.
@@ -289,10 +291,39 @@ def load_config(cfg: str | Path | Mapping[str, Any] | EstimatorConfig | None = N
         raise ConfigError(f"cfg must be a path, a dict, a preset name or None, got {type(cfg).__name__}")
     if not isinstance(data, Mapping):
         raise ConfigError(f"config {source} must hold a mapping at top level")
-    given = {k: v for k, v in overrides.items() if v is not None}
+    given = {k: v for k, v in overrides.items() if v is not None and "." not in k}
     for key in ("checkpoint", "priors"):  # paths given by the caller are relative to the cwd,
         v = given.get(key)                # not to the config file's folder
         if isinstance(v, (str, Path)) and v != "default" and not Path(v).expanduser().is_absolute():
             given[key] = str(Path.cwd() / Path(v).expanduser())
     merged = {**data, **given}
+    for key, value in overrides.items():  # "refine.workers": one parameter of a stage
+        if "." in key and value is not None:
+            _set_nested(merged, key, value)
     return EstimatorConfig.from_dict(merged, source=source, base_dir=base)
+
+
+def _set_nested(config: dict[str, Any], key: str, value: Any) -> None:
+    """Set ``section.param`` (any depth) in ``config`` in place, keeping the section's other
+    keys; a stage given by name (``refine: align``) becomes ``{name: align}`` first.
+
+    >>> c = {"refine": "align"}
+    >>> _set_nested(c, "refine.workers", 2); c
+    {'refine': {'name': 'align', 'workers': 2}}
+    """
+    parts = key.split(".")
+    if not all(parts):
+        raise ConfigError(f"override {key!r} has an empty part")
+    node = config
+    for i, part in enumerate(parts[:-1]):
+        sub = node.get(part)
+        if isinstance(sub, str):
+            sub = {"name": sub}
+        elif sub is None:
+            sub = {}
+        elif not isinstance(sub, Mapping):
+            raise ConfigError(f"override {key!r}: {'.'.join(parts[:i + 1])} is "
+                              f"{type(sub).__name__} {sub!r}, not a section")
+        node[part] = sub = dict(sub)
+        node = sub
+    node[parts[-1]] = value

@@ -84,7 +84,9 @@ class PoseEstimator:
                 :func:`~priorpose.estimator.config.available_presets`), or None for ``default``.
             components: registries to build from (default: the process-wide plugin registries).
             **overrides: top-level config keys that replace the config's values, e.g.
-                ``device="cuda"`` or ``checkpoint="run/last.safetensors"``.
+                ``device="cuda"`` or ``checkpoint="run/last.safetensors"``; a dotted key sets
+                one parameter of a section, keeping the rest:
+                ``**{"refine.registration": "upright"}``.
 
         Raises:
             ConfigError: malformed config or unknown keys (the message lists the valid ones).
