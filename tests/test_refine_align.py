@@ -240,3 +240,22 @@ def test_upright_registration_turns_about_up_only_and_recovers_yaw_and_position(
     assert np.linalg.norm(t1 - t) < 0.002
     with pytest.raises(ConfigError, match="registration"):
         AlignConfig(registration="sideways")
+
+
+def test_starts_that_reach_one_basin_share_its_fine_registration():
+    """``hybrid``: three yaw starts 0.2 deg apart end their coarse stage together, so the 4-DOF
+    stage runs once and all three are that one result (as a single start from the middle)."""
+    scene, obj = _scene_object("laptop")
+    batch = _batch(scene, obj)
+    start = _turned(_gt_pose(obj), 6.0)
+    narrow = dict(min_width_deg=0.1, default_width_deg=0.1, max_extra_rotation_deg=30.0)
+    three = AlignRefiner(AlignConfig(n_local=3, **narrow)).refine(batch, [start])[0]
+    one = AlignRefiner(AlignConfig(n_local=1, **narrow)).refine(batch, [start])[0]
+    info = three.extras["refine"]
+    assert info["snapped_up"] and info["n_hypotheses"] == 3
+    assert info["n_fine_registrations"] == 1
+    assert one.extras["refine"]["n_fine_registrations"] == 1
+    assert geodesic_angle_deg(three.rotation, one.rotation) < 0.3
+    wide = AlignRefiner(AlignConfig(n_local=3, default_width_deg=40.0,
+                                    min_width_deg=40.0)).refine(batch, [start])[0]
+    assert wide.extras["refine"]["n_fine_registrations"] >= 2  # 40 deg apart: other basins

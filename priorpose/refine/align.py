@@ -71,6 +71,12 @@ from priorpose.refine.support_plane import (
 
 __all__ = ["AlignRefiner", "AlignConfig", "rotation_uncertainty_deg", "mask_points"]
 
+#: ``registration: hybrid``: two yaw starts whose coarse (Open3D) registrations end within
+#: this of each other (m, degrees) reached the same basin; the finest, 4-DOF stage is run
+#: once for them and its result shared (it would start from the same pose).
+_SAME_BASIN_M = 0.001
+_SAME_BASIN_DEG = 0.5
+
 
 def mask_points(frame: RGBDFrame, mask: np.ndarray, max_points: int) -> np.ndarray:
     """``(K, 3)`` camera-frame points (m) of every valid depth pixel in ``mask``, averaged on
@@ -360,6 +366,7 @@ class AlignRefiner(Refiner):
         start = aligner.evaluate(R0, t0, s0)
         candidates: list[tuple[float, ShapeFit, str]] = [(scored(start), start, "input")]
         limit = width + cfg.max_extra_rotation_deg
+        coarse: list[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, float]]] = []
         for yaw in yaws:
             start_R = rotation_about_axis(up, float(yaw)) @ base
             if snapped and cfg.registration == "upright":
@@ -367,7 +374,16 @@ class AlignRefiner(Refiner):
             elif snapped and cfg.registration == "hybrid":
                 d = aligner.config.icp_distances
                 R, t, scale = aligner.align(start_R, t0, s0, distances=d[:-1], fit_scale=False)
-                R, t, scale = aligner.align_upright(snap_up(R, up), t, s0, up, distances=d[-1:])
+                R = snap_up(R, up)
+                same = next((done for Rc, tc, done in coarse
+                             if float(np.linalg.norm(t - tc)) <= _SAME_BASIN_M
+                             and geodesic_angle_deg(R, Rc) <= _SAME_BASIN_DEG), None)
+                if same is not None:  # an earlier start reached this basin: the same finish
+                    R, t, scale = same
+                else:
+                    Rc, tc = R, t
+                    R, t, scale = aligner.align_upright(R, t, s0, up, distances=d[-1:])
+                    coarse.append((Rc, tc, (R, t, scale)))
             else:
                 R, t, scale = aligner.align(start_R, t0, s0, fit_scale=cfg.fit_scale)
             if snapped:  # stay upright on the table
@@ -382,6 +398,7 @@ class AlignRefiner(Refiner):
             "fit_score_before": start.score, "fit_score_after": best.score,
             "fitness_before": start.fitness, "fitness_after": best.fitness,
             "width_deg": width, "uncertainty_deg": uncertainty, "n_hypotheses": len(yaws),
+            "n_fine_registrations": len(coarse) if coarse else len(yaws),
             "support_plane": plane is not None, "plane_refit": refit, "snapped_up": snapped,
             "shape": shape_kind,
         }
