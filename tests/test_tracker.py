@@ -146,20 +146,6 @@ def test_a_wrong_hypothesis_drops_the_score_and_is_redetected(frames, estimator)
     assert all(o.mode == "tracked" for o in out if o.track_id != camera.id)
 
 
-def test_a_turning_redetection_must_score_higher_by_the_turn_margin(frames, estimator):
-    """The same wrong hypothesis: the fresh estimate turns the camera back by ~120 deg, so with
-    a turn margin no score can beat the tracked pose stays (the rule's one effect); a margin
-    of 0 is the test above."""
-    tracker = PoseTracker(estimator, turn_score_margin=10.0)
-    camera, out, oids = _camera_turned_on_frame_2(frames, tracker, 120)
-    obj = next(o for o in out if o.track_id == camera.id)
-    assert obj.mode == "tracked"
-    rot, _ = _errors(frames[2], oids[obj.detection], obj.pose)
-    assert rot > 60.0
-    with pytest.raises(ConfigError, match="turn_score_margin"):
-        PoseTracker(estimator, turn_score_margin=-0.1)
-
-
 def test_the_network_check_replaces_a_yaw_the_registration_kept(frames, estimator):
     """A tracked pose off by 15 deg about the up axis (how a near-symmetric body drifts while
     the camera circles it): with ``check_every: 1`` the network alone disagrees, and the full

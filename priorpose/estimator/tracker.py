@@ -171,11 +171,6 @@ class TrackerConfig:
         check_score_margin: that re-estimate replaces the tracked pose unless the tracked pose's
             shape score is higher by more than this (a flip the network keeps making scores
             clearly lower; a turn about a near-symmetry axis scores about the same).
-        turn_score_margin: where a tracked object's score dropped and the full estimator's
-            re-estimate turns it by more than ``check_max_deg`` (a flip: a laptop turned
-            round, a mug's handle put on the other side), the re-estimate replaces the tracked
-            pose only when its shape score is higher by more than this (0: whichever scores
-            higher; a poor mask makes the full estimator flip objects too).
         smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
             by slerp, translation linearly); 0 returns the refined pose as it is.
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
@@ -204,7 +199,6 @@ class TrackerConfig:
     check_max_deg: float = 15.0
     check_count: int = 2
     check_score_margin: float = 0.05
-    turn_score_margin: float = 0.0
     smoothing: float = 0.0
     size: str = "track"
     scene_max_residual_m: float = 0.02
@@ -216,7 +210,7 @@ class TrackerConfig:
                 raise ConfigError(f"tracker {key} must be an integer >= 1, got {v!r}")
         for key in ("min_iou", "max_centre_distance", "min_centre_distance_m",
                     "search_width_deg", "max_score_drop", "box_margin", "box_margin_m",
-                    "min_height_m", "check_max_deg", "check_score_margin", "turn_score_margin",
+                    "min_height_m", "check_max_deg", "check_score_margin",
                     "scene_max_residual_m"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
@@ -594,10 +588,6 @@ class PoseTracker:
                 mode = "redetected"
                 if tracked_pose is not None:  # the better of the two on this observation
                     a, b = _fit_score(pose), _fit_score(tracked_pose)
-                    if margin == 0.0 and pose.ok and pose_error(
-                            pose, tracked_pose, is_y_symmetric(job.track.category)
-                    ).rotation_deg > cfg.check_max_deg:
-                        margin = -cfg.turn_score_margin  # a turn must score clearly higher
                     if b is not None and (not pose.ok or a is None or b > a + margin):
                         pose, mode = tracked_pose, "tracked"
                 if pose.ok:
