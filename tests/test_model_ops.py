@@ -121,3 +121,24 @@ def test_sample_point_features_reads_pixels():
     exp = torch.stack([fmap[b].flatten(1)[:, idx[b]].T for b in range(2)])
     assert torch.allclose(out, exp, atol=1e-6)
     assert torch.allclose(sample_point_features(fmap, idx, S, mode="nearest"), exp)
+
+
+def test_the_compiler_is_not_imported_to_run_a_model_but_fps_stays_eager_under_compile():
+    """``torch.compiler.disable`` imports torch._dynamo (seconds at every start): the models
+    must not need it; a compiled caller still gets the eager sampling's indices."""
+    import subprocess
+    import sys
+
+    code = ("import sys, torch; from priorpose.models import PriorPoseNet; "
+            "from priorpose.models.ops import farthest_point_sampling; "
+            "farthest_point_sampling(torch.rand(1, 20, 3), 4); "
+            "print('torch._dynamo' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
+    from priorpose.models import ops
+
+    ops.exclude_from_compile()
+    pts = torch.rand(2, 64, 3, generator=torch.Generator().manual_seed(0))
+    compiled = torch.compile(lambda p: ops.farthest_point_sampling(p * 1.0, 9), backend="eager")
+    assert torch.equal(compiled(pts), ops.farthest_point_sampling(pts, 9))

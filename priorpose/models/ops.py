@@ -11,6 +11,8 @@ outputs are squared distances.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
@@ -49,7 +51,20 @@ def square_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return d.clamp_min(0.0)
 
 
-@torch.compiler.disable  # a k-step loop: unrolled by the compiler, it only costs compile time
+#: :func:`farthest_point_sampling` excluded from ``torch.compile`` (a k-step loop the compiler
+#: would unroll, costing only compile time); made by :func:`exclude_from_compile`, not at
+#: import, because ``torch.compiler.disable`` imports the compiler (seconds at every start).
+_fps_eager: Any = None
+
+
+def exclude_from_compile() -> None:
+    """Keep the farthest-point sampling eager inside ``torch.compile``'d models; call it before
+    compiling (the trainer does, for ``train.compile``)."""
+    global _fps_eager
+    if _fps_eager is None:
+        _fps_eager = torch.compiler.disable(_farthest_point_sampling)
+
+
 def farthest_point_sampling(points: torch.Tensor, k: int) -> torch.Tensor:
     """Indices ``(B, k)`` of a farthest-point subset of each cloud ``(B, N, 3)``.
 
@@ -59,6 +74,12 @@ def farthest_point_sampling(points: torch.Tensor, k: int) -> torch.Tensor:
     >>> farthest_point_sampling(torch.tensor([[[0., 0, 0], [1, 0, 0], [5, 0, 0]]]), 2).tolist()
     [[0, 2]]
     """
+    if _fps_eager is not None and torch.compiler.is_compiling():
+        return _fps_eager(points, k)
+    return _farthest_point_sampling(points, k)
+
+
+def _farthest_point_sampling(points: torch.Tensor, k: int) -> torch.Tensor:
     _check_cloud(points, "points")
     B, N, _ = points.shape
     if not 0 < k <= N:

@@ -459,6 +459,9 @@ class Trainer:
                 find_unused_parameters=self.tc.find_unused_parameters,
             )
         if self.tc.compile:
+            from priorpose.models.ops import exclude_from_compile
+
+            exclude_from_compile()
             self._wrapped = torch.compile(self._wrapped)
         start = self.step
         stop = min(self.tc.steps, max_steps) if max_steps is not None else self.tc.steps
