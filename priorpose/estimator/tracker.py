@@ -84,7 +84,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation, Slerp
 
 from priorpose.backends.base import ObservationBatch
@@ -691,6 +690,8 @@ class PoseTracker:
                     cost[i, k] = (1.0 - iou) + dist / gate
         matched: dict[int, int] = {}
         if live and detections:
+            from scipy.optimize import linear_sum_assignment  # ~1 s to import: when needed
+
             rows, cols = linear_sum_assignment(cost)
             matched = {live[i].id: int(k) for i, k in zip(rows, cols) if cost[i, k] < big}
         taken = set(matched.values())
