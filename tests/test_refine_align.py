@@ -259,3 +259,24 @@ def test_starts_that_reach_one_basin_share_its_fine_registration():
     wide = AlignRefiner(AlignConfig(n_local=3, default_width_deg=40.0,
                                     min_width_deg=40.0)).refine(batch, [start])[0]
     assert wide.extras["refine"]["n_fine_registrations"] >= 2  # 40 deg apart: other basins
+
+
+def test_min_height_drops_the_table_a_dilated_mask_takes_in():
+    from scipy.ndimage import binary_dilation
+
+    scene, obj = _scene_object("mug")
+    exact = _batch(scene, obj)
+    mask = binary_dilation(exact.detections[0].mask, iterations=4)
+    dilated = ObservationBatch(exact.frame, [Detection(mask, obj.category)],
+                               exact.observations, exact.categories, exact.priors)
+    start = _turned(_gt_pose(obj), 5.0)
+
+    def used(batch, h):
+        out = AlignRefiner(AlignConfig(min_height_m=h)).refine(batch, [start])[0]
+        return out.extras["refine"]["observed_points"]
+
+    # the dilation adds table pixels around the foot: dropped; the exact mask loses ~nothing
+    assert used(dilated, 0.006) < 0.95 * used(dilated, 0.0)
+    assert used(exact, 0.006) > 0.97 * used(exact, 0.0)
+    with pytest.raises(ConfigError, match="min_height_m"):
+        AlignConfig(min_height_m=-1.0)

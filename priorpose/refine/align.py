@@ -162,6 +162,8 @@ class AlignConfig:
             position fitted to the tilt). Tilted objects always take ``"free"``.
         max_points, min_points, outlier_neighbors, outlier_std_ratio: observed-point cleaning.
         workers: objects refined in parallel threads (Open3D releases the GIL in ICP).
+        min_height_m: with a support plane, observed points less than this (m) above it are
+            dropped before the registration (the table a dilated mask takes in); 0: kept.
     """
 
     use_support_plane: bool = True
@@ -189,6 +191,7 @@ class AlignConfig:
     outlier_neighbors: int = 20
     outlier_std_ratio: float = 2.0
     workers: int = 1
+    min_height_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.measure not in ("none", "size", "box"):
@@ -206,7 +209,8 @@ class AlignConfig:
             if int(getattr(self, key)) < 1:
                 raise ConfigError(f"{key} must be >= 1, got {getattr(self, key)}")
         for key in ("max_tilt_deg", "width_gain", "min_width_deg", "default_width_deg",
-                    "full_circle_deg", "agreement_weight", "max_extra_rotation_deg"):
+                    "full_circle_deg", "agreement_weight", "max_extra_rotation_deg",
+                    "min_height_m"):
             if not float(getattr(self, key)) >= 0:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)}")
         if int(self.min_points) < 4:
@@ -335,6 +339,10 @@ class AlignRefiner(Refiner):
             refit = plane is not None
         if cfg.use_support_plane and plane is None:
             plane = estimate_support_plane(frame, detection.mask, points, seed=self.seed)
+        if plane is not None and cfg.min_height_m > 0:
+            above = plane.height(points) >= cfg.min_height_m
+            if int(above.sum()) >= cfg.min_points:
+                points = points[above]
         R0, t0, s0 = pose.rotation, pose.translation, pose.scale
         up, snapped = R0[:, 1], False
         if plane is not None:
@@ -400,6 +408,7 @@ class AlignRefiner(Refiner):
             "width_deg": width, "uncertainty_deg": uncertainty, "n_hypotheses": len(yaws),
             "n_fine_registrations": len(coarse) if coarse else len(yaws),
             "support_plane": plane is not None, "plane_refit": refit, "snapped_up": snapped,
+            "observed_points": len(points),
             "shape": shape_kind,
         }
         if kind == "input":
