@@ -99,6 +99,7 @@ from priorpose.estimator.estimator import PoseEstimator, _plausible, _pose_probl
 from priorpose.geometry.similarity import umeyama
 from priorpose.refine.align import AlignConfig, AlignRefiner
 from priorpose.refine.support_plane import (
+    TABLE_HEIGHT_M,
     SupportPlane,
     estimate_support_plane,
     plane_inlier_distance,
@@ -192,7 +193,7 @@ class TrackerConfig:
     max_missed: int = 3
     box_margin: float = 0.1
     box_margin_m: float = 0.01
-    min_height_m: float = 0.006
+    min_height_m: float = TABLE_HEIGHT_M
     motion: str = "scene"
     check_every: int = 0
     check_max_deg: float = 15.0

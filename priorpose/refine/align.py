@@ -64,6 +64,7 @@ from priorpose.refine.shape_fit import (
     snap_up,
 )
 from priorpose.refine.support_plane import (
+    TABLE_HEIGHT_M,
     SupportPlane,
     estimate_support_plane,
     refit_support_plane,
@@ -163,7 +164,8 @@ class AlignConfig:
         max_points, min_points, outlier_neighbors, outlier_std_ratio: observed-point cleaning.
         workers: objects refined in parallel threads (Open3D releases the GIL in ICP).
         min_height_m: with a support plane, observed points less than this (m) above it are
-            dropped before the registration (the table a dilated mask takes in); 0: kept.
+            dropped before the registration (the table a dilated mask takes in; chosen on val,
+            docs/refinement.md); 0: kept.
     """
 
     use_support_plane: bool = True
@@ -191,7 +193,7 @@ class AlignConfig:
     outlier_neighbors: int = 20
     outlier_std_ratio: float = 2.0
     workers: int = 1
-    min_height_m: float = 0.0
+    min_height_m: float = TABLE_HEIGHT_M
 
     def __post_init__(self) -> None:
         if self.measure not in ("none", "size", "box"):

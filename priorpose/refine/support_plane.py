@@ -74,6 +74,12 @@ def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray,
     return around if len(around) >= 50 else None
 
 
+#: Depth points less than this (m) above an object's support plane count as the table, not the
+#: object: the default of :class:`~priorpose.refine.align.AlignConfig`'s and
+#: :class:`~priorpose.estimator.TrackerConfig`'s ``min_height_m``.
+TABLE_HEIGHT_M = 0.006
+
+
 def plane_inlier_distance(depth_m: float) -> float:
     """The plane inlier distance (m) at a depth (m): 3 mm, 5 mm per metre beyond 0.6 m (depth
     noise grows with distance)."""
