@@ -763,7 +763,7 @@ class PoseTracker:
                 mask[y0:y1, x0:x1] = own
                 plane = estimate_support_plane(frame, mask, pts[own], seed=seed)
             if plane is not None:
-                own = own & (pts @ plane.normal + plane.offset >= cfg.min_height_m)
+                own = own & (plane.height(pts) >= cfg.min_height_m)
             if int(own.sum()) < min_points:
                 continue
             mask[y0:y1, x0:x1] = own

@@ -220,36 +220,29 @@ for _tag, _arch in ARCHITECTURES.items():
 _CLASSIFIER = WeightsFile("classifier.safetensors",
                           "c050c42e849f2bcf6cbadfe68950a087df10d2dd5302f1155ba15ad84a913933")
 
-register_model(PretrainedModel(
-    "priorpose.cpu-small-v4", ARCHITECTURES["cpu-small"],
-    weights=WeightsFile("priorpose-cpu-small.safetensors",
-                        "306bfc80861d0162e50e2f2c59d231ffe527dc36ed3f83879eee7c47b0f687f7"),
-    classifier=_CLASSIFIER,
-    description="cpu-small trained on SynthNOCS train, 280k samples; shipped until "
-                "2026-12-16 (docs/model_zoo.md)"))
-
-register_model(PretrainedModel(
-    "priorpose.cpu-small-v5", ARCHITECTURES["cpu-small"],
-    weights=WeightsFile("priorpose-cpu-small-v5.safetensors",
-                        "528e5b30b88acfe88f066acdfd64f629270053f7a7d93cd5cab69b13d3d2e320"),
-    classifier=_CLASSIFIER,
-    description="v4 trained for 48k more samples, 328k in all; shipped until 2026-12-16, "
-                "seventh session (docs/model_zoo.md)"))
-
-register_model(PretrainedModel(
-    "priorpose.cpu-small-v6", ARCHITECTURES["cpu-small"],
-    weights=WeightsFile("priorpose-cpu-small-v6.safetensors",
-                        "b381c6ab7419122bfad773dc70b0372b90d0a38db07f33cadc04b451d5b52982"),
-    classifier=_CLASSIFIER,
-    description="v5 trained for 48k more samples, 376k in all; shipped in the seventh session "
-                "before v7 (docs/model_zoo.md)"))
-
-register_model(PretrainedModel(
-    "priorpose.cpu-small-v7", ARCHITECTURES["cpu-small"],
-    weights=WeightsFile("priorpose-cpu-small-v7.safetensors",
-                        "41587a7520ddce777461136522e3ae84cbdcbc4d7b99ec19f1e84e68d777572c"),
-    classifier=_CLASSIFIER,
-    description="shipped: v6 trained for 48k more samples, 424k in all (docs/model_zoo.md)"))
+#: the cpu-small releases: (tag, weights file, its SHA-256, description); each is registered
+#: with the cpu-small architecture and :data:`_CLASSIFIER` (a new release is one more row)
+_CPU_SMALL_RELEASES = (
+    ("cpu-small-v4", "priorpose-cpu-small.safetensors",
+     "306bfc80861d0162e50e2f2c59d231ffe527dc36ed3f83879eee7c47b0f687f7",
+     "cpu-small trained on SynthNOCS train, 280k samples; shipped until 2026-12-16 "
+     "(docs/model_zoo.md)"),
+    ("cpu-small-v5", "priorpose-cpu-small-v5.safetensors",
+     "528e5b30b88acfe88f066acdfd64f629270053f7a7d93cd5cab69b13d3d2e320",
+     "v4 trained for 48k more samples, 328k in all; shipped until 2026-12-16, seventh session "
+     "(docs/model_zoo.md)"),
+    ("cpu-small-v6", "priorpose-cpu-small-v6.safetensors",
+     "b381c6ab7419122bfad773dc70b0372b90d0a38db07f33cadc04b451d5b52982",
+     "v5 trained for 48k more samples, 376k in all; shipped in the seventh session before v7 "
+     "(docs/model_zoo.md)"),
+    ("cpu-small-v7", "priorpose-cpu-small-v7.safetensors",
+     "41587a7520ddce777461136522e3ae84cbdcbc4d7b99ec19f1e84e68d777572c",
+     "shipped: v6 trained for 48k more samples, 424k in all (docs/model_zoo.md)"),
+)
+for _tag, _file, _sha, _description in _CPU_SMALL_RELEASES:
+    register_model(PretrainedModel(
+        f"priorpose.{_tag}", ARCHITECTURES["cpu-small"], weights=WeightsFile(_file, _sha),
+        classifier=_CLASSIFIER, description=_description))
 
 
 def resolve_network_config(section: str | Mapping[str, Any]) -> tuple[ModelConfig, str]:

@@ -40,6 +40,10 @@ class SupportPlane:
                             self.inlier_ratio)
 
 
+#: Pixels between the mask and the surroundings it is compared with (a 4-connected dilation).
+_RING_GAP_PX = 3
+
+
 def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray, margin: float,
                   max_points: int, rng: np.random.Generator) -> np.ndarray | None:
     """``(K, 3)`` depth points around the mask (camera, m): the mask's box grown by ``margin``
@@ -54,11 +58,12 @@ def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray,
     y0, y1 = max(0, int(r0 - margin * h)), min(H, int(r1 + margin * h))
     x0, x1 = max(0, int(c0 - margin * w)), min(W, int(c1 + margin * w))
     # the ring: the window minus the dilated mask, with valid depth (computed on the window
-    # only; the dilation on the mask's box grown by its 3 px, the only pixels it can reach)
+    # only; the dilation on the mask's box grown by its reach, the only pixels it can touch)
+    px = _RING_GAP_PX
     grown = np.zeros((y1 - y0, x1 - x0), dtype=bool)
-    g0, g1 = max(y0, r0 - 3), min(y1, r1 + 3)
-    f0, f1 = max(x0, c0 - 3), min(x1, c1 + 3)
-    grown[g0 - y0:g1 - y0, f0 - x0:f1 - x0] = binary_dilation(mask[g0:g1, f0:f1], iterations=3)
+    g0, g1 = max(y0, r0 - px), min(y1, r1 + px)
+    f0, f1 = max(x0, c0 - px), min(x1, c1 + px)
+    grown[g0 - y0:g1 - y0, f0 - x0:f1 - x0] = binary_dilation(mask[g0:g1, f0:f1], iterations=px)
     ring = ~grown & depth_is_valid(frame.depth[y0:y1, x0:x1])
     vs, us = np.nonzero(ring)
     vs, us = vs + y0, us + x0
