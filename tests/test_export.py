@@ -91,6 +91,14 @@ def test_padding_does_not_change_an_objects_outputs(net, batches, onnx_b3):
         assert torch.allclose(getattr(alone, k)[0], getattr(together, k)[1], atol=1e-5)
 
 
+def test_onnxruntime_threads_sleep_between_calls(onnx_b1):
+    """Idle intra-op threads must not spin: on a small CPU spinning ones take the cores from
+    the rest of `predict` (docs/deploy.md: 2x at batch 1 on 2 cores)."""
+    opts = OnnxRuntimeNetwork(onnx_b1, 2).session.get_session_options()
+    assert opts.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    assert opts.intra_op_num_threads == 2
+
+
 def test_torchscript_equals_pytorch_at_any_batch(net, batches, tmp_path):
     path = export_network(net, tmp_path / "tiny.pt", "torchscript")
     check = check_export(NeuralBackend(net), path, batches)  # batches of 2 and more objects

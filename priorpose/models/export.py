@@ -431,6 +431,10 @@ class OnnxRuntimeNetwork:
         opts.intra_op_num_threads = int(threads or torch.get_num_threads())
         opts.inter_op_num_threads = 1
         opts.log_severity_level = 3  # warnings about constant folding are not the user's
+        # idle intra-op threads sleep instead of spinning: spinning ones take the cores from
+        # the rest of `predict` (observation, refiner) and from a PyTorch network beside it
+        # (docs/deploy.md)
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.session = ort.InferenceSession(str(self.path), opts,
                                             providers=["CPUExecutionProvider"])
         self._feeds = [i.name for i in self.session.get_inputs()]
