@@ -8,7 +8,7 @@ from test_data_helpers import patch_scene
 from priorpose.core.camera import CameraIntrinsics
 from priorpose.data import nocs_format as nf
 from priorpose.data import safe_pickle
-from priorpose.errors import DatasetError
+from priorpose.errors import ConfigError, DatasetError
 
 
 def _check_round_trip(rendered, fr):
@@ -235,6 +235,12 @@ def test_eval_skips_masked_instances_without_a_label(tmp_path):
     records = run_dataset(tmp_path, "priorpose", None, "Real/test", progress=False).records
     assert len(records) == 1 and list(records[0].gt_class_ids) == [6]
     assert len(records[0].pred_class_ids) == 1
+    # a warm-up pass first changes the timing only
+    warm = run_dataset(tmp_path, "priorpose", None, "Real/test", progress=False, warmup=1)
+    assert np.array_equal(warm.records[0].pred_sRT, records[0].pred_sRT)
+    assert warm.objects == 1 and warm.ms_per_object > 0
+    with pytest.raises(ConfigError, match="warmup"):
+        run_dataset(tmp_path, "priorpose", None, "Real/test", progress=False, warmup=-1)
 
 
 def test_eval_on_saved_mask_rcnn_detections(tmp_path):

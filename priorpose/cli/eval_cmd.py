@@ -2,7 +2,7 @@
 
     priorpose eval --results FILE_OR_DIR [--iou official|exact] [--out REPORT_DIR]
     priorpose eval --data DIR --config CFG [--checkpoint C] [--out DIR] [--subset test]
-                   [--limit N] [--iou official|exact] [--bins NAME:EDGES ...]
+                   [--limit N] [--warmup N] [--iou official|exact] [--bins NAME:EDGES ...]
                    [--detections results/mrcnn_results/real_test]
 
 The table header and metrics.json ("masks") say which masks the estimator ran on: the
@@ -48,6 +48,10 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                    help="dataset subset (with --data), e.g. Real/test, CAMERA/val or test "
                         "(default test)")
     p.add_argument("--limit", type=int, default=None, help="evaluate only the first N frames")
+    p.add_argument("--warmup", type=int, default=0, metavar="N",
+                   help="with --data: estimate the first N frames once, untimed, first (the "
+                        "timing is then the steady state of a running process; results are "
+                        "the same)")
     p.add_argument("--iou", choices=["official", "exact"], default="official",
                    help="3D IoU variant (default: official, the published numbers' quirk)")
     p.add_argument("--out", type=Path, default=None, help="report folder (metrics.json, ...)")
@@ -103,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
     if args.results is not None:
         if args.overrides:
             raise ConfigError("--set needs --data (it changes the estimator that is run)")
+        if args.warmup:
+            raise ConfigError("--warmup needs --data (it warms up the estimator that is run)")
         if binnings:
             raise ConfigError("--bins needs --data (the per-object attributes come from the "
                               "dataset's masks, poses and models), not --results")
@@ -121,10 +127,12 @@ def run(args: argparse.Namespace) -> int:
                            mask_perturb=args.mask_perturb, attribute_names=names,
                            overrides=parse_overrides(args.overrides),
                            detections=args.detections,
-                           view_points=args.view_points if args.out is not None else 0)
+                           view_points=args.view_points if args.out is not None else 0,
+                           warmup=args.warmup)
         records, attributes, categories = run_.records, run_.attributes, run_.categories
         masks = dict(run_.masks or {})
-        timings = {"ms_per_object": run_.ms_per_object, "objects": run_.objects}
+        timings = {"ms_per_object": run_.ms_per_object, "objects": run_.objects,
+                   "warmup_frames": args.warmup}
         if args.out is not None:
             write_results(records, Path(args.out) / "results", categories)
             if run_.views is not None:
@@ -141,8 +149,10 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(format_table(companion))
     if timings:
+        warm = (f", after {timings['warmup_frames']} untimed warm-up frames"
+                if timings.get("warmup_frames") else "")
         print(f"{timings['ms_per_object']:.1f} ms per object (predict wall time, "
-              f"{timings['objects']} objects)")
+              f"{timings['objects']} objects{warm})")
     bins_json = (_print_bins(records, binnings, attributes, args.iou, categories)
                  if binnings else None)
     if args.out is not None:

@@ -101,7 +101,7 @@ def run_dataset(
     split: str = "test", limit: int | None = None, *, progress: bool = True,
     mask_perturb: str | None = None, attribute_names: Sequence[str] = (),
     overrides: Mapping[str, Any] | None = None, detections: str | Path | None = None,
-    view_points: int = 0,
+    view_points: int = 0, warmup: int = 0,
 ) -> DatasetRun:
     """Run the estimator ``config`` on the GT detections of every frame of ``split``.
 
@@ -123,6 +123,10 @@ def run_dataset(
             attributes.
         view_points: collect, per prediction, this many observed and shape points for the
             3D viewer (``DatasetRun.views``); 0 collects none.
+        warmup: estimate the first ``warmup`` frames once, untimed, before the evaluated pass
+            (PyTorch's and oneDNN's first calls of each batch size cost more than later
+            ones): ``limit=N, warmup=N`` times the steady state of a process that has seen
+            such frames before, as a camera stream does. The results are the same.
 
     Raises:
         ConfigError: the split has no frames (the message lists the subsets there are), or
@@ -167,7 +171,9 @@ def run_dataset(
     records = []
     views: list[ObjectView] | None = [] if view_points > 0 else None
     predict_s, n_objects = 0.0, 0
-    for i, ref in enumerate(tqdm(refs, desc="eval", unit="frame", disable=not progress)):
+
+    def frame_and_detections(ref: Any) -> tuple[Any, list[Any], list[Any]]:
+        """The frame, its scored GT objects and the detections the estimator gets."""
         nf = read_frame(ref)
         objs = [o for o in nf.objects if not getattr(o, "is_distractor", False)
                 and o.category in categories and o.has_pose
@@ -181,6 +187,16 @@ def run_dataset(
                                f"{ref.prefix.name}.pkl)")
         else:
             dets = [d for d in nf.detections if d.category is not None and d.mask.any()]
+        return nf, objs, dets
+
+    if warmup < 0:
+        raise ConfigError(f"warmup must be >= 0 frames, got {warmup}")
+    for ref in refs[:warmup]:
+        nf, _, dets = frame_and_detections(ref)
+        if dets:
+            estimator.predict(nf.frame, dets)
+    for i, ref in enumerate(tqdm(refs, desc="eval", unit="frame", disable=not progress)):
+        nf, objs, dets = frame_and_detections(ref)
         t0 = time.perf_counter()
         preds = estimator.predict(nf.frame, dets) if dets else []
         predict_s += time.perf_counter() - t0
