@@ -167,9 +167,11 @@ def test_realsense_recording_aligns_depth_to_colour_with_the_recorded_scale(tmp_
     assert src.depth_scale == pytest.approx(1e-4)
     items = list(src)
     # librealsense 2.59's synchroniser can hold back the first frameset of a ROS1 .bag
-    assert len(items) >= 3 and all(it.ok for it in items)
+    seen = [(it.index, it.files, None if it.ok else str(it.error)) for it in items]
+    assert len(items) >= 3 and all(it.ok for it in items), f"framesets read: {seen}"
     numbers = [int(it.files[0].rsplit("#", 1)[1]) for it in items]
-    assert numbers == list(range(numbers[0], 5)) and items[0].files[0].startswith(path.name)
+    assert numbers == list(range(numbers[0], 5)), f"frame numbers {numbers}: {seen}"
+    assert items[0].files[0].startswith(path.name)
     for it, n in zip(items, numbers):
         k = n - 1
         expect = colors[k] if color_format == "rgb8" else colors[k][..., ::-1]
@@ -181,7 +183,7 @@ def test_realsense_recording_aligns_depth_to_colour_with_the_recorded_scale(tmp_
     assert [it.index for it in items] == list(range(len(items)))
     # iterating again starts over; the synchroniser may hold back the first frameset either time
     again = [int(it.files[0].rsplit("#", 1)[1]) for it in src]
-    assert again == list(range(again[0], 5)) and again[0] <= 2
+    assert again == list(range(again[0], 5)) and again[0] <= 2, f"frame numbers {again}"
 
 
 def test_realsense_errors_are_typed(tmp_path):
