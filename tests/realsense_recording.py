@@ -25,10 +25,12 @@ def _stream(rs, kind, fmt, bpp: int, uid: int, w: int, h: int, f: float):
 def write_recording(stem: Path, colors: list[np.ndarray], depths: list[np.ndarray],
                     depth_units: float = 1e-3, color_format: str = "rgb8",
                     color_f: float = 50.0, depth_f: float = 25.0,
-                    with_color: bool = True) -> Path:
+                    with_color: bool = True, skip_color: frozenset[int] = frozenset()) -> Path:
     """Record ``colors`` ``(H, W, 3)`` uint8 (in the byte order of ``color_format``) and
     ``depths`` ``(h, w)`` uint16 (units of ``depth_units`` m) as frames 1, 2, ... at 30 fps,
     the two cameras at one place (identity extrinsics) looking the same way.
+
+    Colour frames whose index is in ``skip_color`` are not recorded (a stream with holes).
 
     Returns the file: ``stem.bag`` where librealsense records ROS1 bags, else ``stem.db3``
     (librealsense >= 2.56 records rosbag2 files only).
@@ -62,6 +64,8 @@ def write_recording(stem: Path, colors: list[np.ndarray], depths: list[np.ndarra
         sensor.start(lambda f: None)
     for k in range(len(depths)):
         for sensor, prof, arrays, bpp in sensors:
+            if arrays is colors and k in skip_color:
+                continue
             a = np.ascontiguousarray(arrays[k])
             f = rs.software_video_frame()
             f.pixels, f.stride, f.bpp = a, a.shape[1] * bpp, bpp

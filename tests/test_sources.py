@@ -166,13 +166,16 @@ def test_realsense_recording_aligns_depth_to_colour_with_the_recorded_scale(tmp_
     assert src.intrinsics == CameraIntrinsics(50.0, 50.0, 31.5, 23.5, 64, 48)
     assert src.depth_scale == pytest.approx(1e-4)
     items = list(src)
-    # librealsense 2.59's synchroniser can hold back the first frameset of a ROS1 .bag
+    # librealsense 2.59's synchroniser can hold back the first frameset of a ROS1 .bag, or
+    # pair its colour frame with a later depth frame: that pair is an error item, not a frame
     seen = [(it.index, it.files, None if it.ok else str(it.error)) for it in items]
-    assert len(items) >= 3 and all(it.ok for it in items), f"framesets read: {seen}"
-    numbers = [int(it.files[0].rsplit("#", 1)[1]) for it in items]
+    good = [it for it in items if it.ok]
+    assert len(good) >= 3, f"framesets read: {seen}"
+    assert all("ms apart" in str(it.error) for it in items if not it.ok), seen
+    numbers = [int(it.files[0].rsplit("#", 1)[1]) for it in good]
     assert numbers == list(range(numbers[0], 5)), f"frame numbers {numbers}: {seen}"
     assert items[0].files[0].startswith(path.name)
-    for it, n in zip(items, numbers):
+    for it, n in zip(good, numbers):
         k = n - 1
         expect = colors[k] if color_format == "rgb8" else colors[k][..., ::-1]
         assert np.array_equal(it.frame.color, expect)
@@ -182,8 +185,33 @@ def test_realsense_recording_aligns_depth_to_colour_with_the_recorded_scale(tmp_
         assert it.timestamp_source == "device"
     assert [it.index for it in items] == list(range(len(items)))
     # iterating again starts over; the synchroniser may hold back the first frameset either time
-    again = [int(it.files[0].rsplit("#", 1)[1]) for it in src]
+    again = [int(it.files[0].rsplit("#", 1)[1]) for it in src if it.ok]
     assert again == list(range(again[0], 5)) and again[0] <= 2, f"frame numbers {again}"
+
+
+def test_realsense_frames_pair_colour_and_depth_of_one_moment(tmp_path):
+    """A colour stream with holes: whatever the synchroniser pairs, a returned frame's colour
+    and depth are of one moment (same frame number, its depth), and a pair of two moments
+    is an error item naming the gap, never a frame."""
+    _rs()
+    from realsense_recording import write_recording
+
+    colors = [np.full((48, 64, 3), 10 * k, np.uint8) for k in range(8)]
+    depths = [np.full((24, 32), 5000 + 10 * k, np.uint16) for k in range(8)]
+    path = write_recording(tmp_path / "holes", colors, depths, depth_units=1e-4,
+                           skip_color=frozenset({2, 3, 5}))
+    items = list(open_frames(path))
+    good = [it for it in items if it.ok]
+    assert len(good) >= 3, [(it.files, str(it.error)) for it in items]
+    for it in good:
+        c, d = (int(f.rsplit("#", 1)[1]) for f in it.files)
+        assert c == d and c - 1 not in (2, 3, 5)
+        assert int(it.frame.color[0, 0, 0]) == 10 * (c - 1)
+        assert np.median(it.frame.depth) == pytest.approx(0.5 + 0.001 * (c - 1), abs=1e-5)
+    for it in items:
+        if not it.ok:
+            assert isinstance(it.error, FrameSourceError)
+            assert "ms apart" in str(it.error) or "has no colour frame" in str(it.error)
 
 
 def test_realsense_errors_are_typed(tmp_path):

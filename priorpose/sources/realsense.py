@@ -112,6 +112,9 @@ class RealSenseRecording(FrameSource):
             raise FrameSourceError(f"{self.path}: the recording has no depth scale")
         self.depth_scale = depth_scale
         self.color_format = color.format().name
+        #: the most a frameset's colour and depth timestamps may differ (ms): half the slower
+        #: stream's frame period
+        self.max_skew_ms = 500.0 / max(1, min(int(depth.fps()) or 30, int(color.fps()) or 30))
         ci = color.as_video_stream_profile().get_intrinsics()
         try:
             self.intrinsics = CameraIntrinsics(ci.fx, ci.fy, ci.ppx, ci.ppy, ci.width, ci.height)
@@ -160,6 +163,17 @@ class RealSenseRecording(FrameSource):
 
     def _frame(self, align: Any, frames: Any, index: int, name: str) -> TimedFrame:
         t = float(frames.get_timestamp()) / 1000.0
+        c0, d0 = frames.get_color_frame(), frames.get_depth_frame()
+        if c0 and d0 and abs(c0.get_timestamp() - d0.get_timestamp()) > self.max_skew_ms:
+            # librealsense's synchroniser can pair a held-back frame with a later one of the
+            # other stream (seen on a loaded machine): not one moment, so not one RGB-D frame
+            skew = abs(c0.get_timestamp() - d0.get_timestamp())
+            return TimedFrame(index, t, "device", (
+                f"{name}:color#{c0.get_frame_number()}", f"{name}:depth#{d0.get_frame_number()}"),
+                error=FrameSourceError(
+                    f"{self.path} frameset {index}: colour #{c0.get_frame_number()} and depth "
+                    f"#{d0.get_frame_number()} are {skew:.1f} ms apart (more than "
+                    f"{self.max_skew_ms:.1f} ms, half a frame): skipped"))
         try:
             aligned = align.process(frames)
             d, c = aligned.get_depth_frame(), aligned.get_color_frame()
