@@ -44,7 +44,8 @@ def square_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
     Uses ``|a|^2 + |b|^2 - 2 a.b`` (clamped at 0): memory ``O(B N M)``, never ``(B, N, M, 3)``.
     One fused ``baddbmm`` (the norms' sum plus ``-2 a b^T``; scaling by -2 is exact, so the
-    values are those of the three separate steps, 6x faster for 4 x 512 x 128 on one thread).
+    values are those of the three separate steps; as fast idle, 6x faster for 4 x 512 x 128
+    beside a busy core, where the broadcast form slowed down).
 
     >>> square_distance(torch.zeros(1, 1, 3), torch.ones(1, 2, 3)).tolist()
     [[[3.0, 3.0]]]
@@ -171,7 +172,7 @@ def ball_query(centres: torch.Tensor, points: torch.Tensor, radius: float, nsamp
     d = square_distance(centres, points)
     m = min(nsample, N)
     # the j-th in-range point by index is where the running count of in-range points first
-    # reaches j (a binary search per row: 3x faster than a top-k of index keys)
+    # reaches j (a binary search per row: 1.4-2x faster idle than a top-k of index keys)
     count = (d <= radius * radius).cumsum(-1)
     j = torch.arange(1, m + 1, dtype=count.dtype, device=d.device)
     pos = torch.searchsorted(count, j.expand(*count.shape[:-1], m).contiguous())

@@ -114,7 +114,7 @@ class RealSenseRecording(FrameSource):
         self.color_format = color.format().name
         #: the most a frameset's colour and depth timestamps may differ (ms): half the slower
         #: stream's frame period
-        self.max_skew_ms = 500.0 / max(1, min(int(depth.fps()) or 30, int(color.fps()) or 30))
+        self.max_skew_ms = 500.0 / min(int(depth.fps()) or 30, int(color.fps()) or 30)
         ci = color.as_video_stream_profile().get_intrinsics()
         try:
             self.intrinsics = CameraIntrinsics(ci.fx, ci.fy, ci.ppx, ci.ppy, ci.width, ci.height)
@@ -164,24 +164,21 @@ class RealSenseRecording(FrameSource):
     def _frame(self, align: Any, frames: Any, index: int, name: str) -> TimedFrame:
         t = float(frames.get_timestamp()) / 1000.0
         c0, d0 = frames.get_color_frame(), frames.get_depth_frame()
-        if c0 and d0 and abs(c0.get_timestamp() - d0.get_timestamp()) > self.max_skew_ms:
+        skew = abs(c0.get_timestamp() - d0.get_timestamp()) if c0 and d0 else 0.0
+        if skew > self.max_skew_ms:
             # librealsense's synchroniser can pair a held-back frame with a later one of the
             # other stream (seen on a loaded machine): not one moment, so not one RGB-D frame
-            skew = abs(c0.get_timestamp() - d0.get_timestamp())
-            return TimedFrame(index, t, "device", (
-                f"{name}:color#{c0.get_frame_number()}", f"{name}:depth#{d0.get_frame_number()}"),
-                error=FrameSourceError(
-                    f"{self.path} frameset {index}: colour #{c0.get_frame_number()} and depth "
-                    f"#{d0.get_frame_number()} are {skew:.1f} ms apart (more than "
-                    f"{self.max_skew_ms:.1f} ms, half a frame): skipped"))
+            return TimedFrame(index, t, "device", _files(name, c0, d0), error=FrameSourceError(
+                f"{self.path} frameset {index}: colour #{c0.get_frame_number()} and depth "
+                f"#{d0.get_frame_number()} are {skew:.1f} ms apart (more than "
+                f"{self.max_skew_ms:.1f} ms, half a frame): skipped"))
         try:
             aligned = align.process(frames)
             d, c = aligned.get_depth_frame(), aligned.get_color_frame()
         except RuntimeError as e:
             return TimedFrame(index, t, "device", (name,), error=FrameSourceError(
                 f"{self.path} frameset {index}: alignment failed: {e}"))
-        files = tuple(f"{name}:{kind}#{f.get_frame_number()}"
-                      for kind, f in (("color", c), ("depth", d)) if f)
+        files = _files(name, c, d)
         if not (d and c):
             missing = "depth" if not d else "colour"
             return TimedFrame(index, t, "device", files or (name,), error=FrameSourceError(
@@ -193,3 +190,10 @@ class RealSenseRecording(FrameSource):
         except PriorPoseError as e:
             return TimedFrame(index, t, "device", files, error=e)
         return TimedFrame(index, t, "device", files, frame=frame)
+
+
+def _files(name: str, color: Any, depth: Any) -> tuple[str, ...]:
+    """``TimedFrame.files`` of a frameset: ``rec.bag:color#<n>``, ``rec.bag:depth#<m>`` for
+    the frames it has."""
+    return tuple(f"{name}:{kind}#{f.get_frame_number()}"
+                 for kind, f in (("color", color), ("depth", depth)) if f)
