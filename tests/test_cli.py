@@ -1,6 +1,7 @@
 """The command line, end to end, on data the tests render."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -51,8 +52,12 @@ def test_predict_from_files(tmp_path, capsys):
 
     est = doc["estimator"]
     assert est["priorpose_version"] == __version__ and est["backend"]["name"] == "priorpose"
-    assert est["model"]["name"] == "priorpose-cpu-small-v7" and len(est["model"]["sha256"]) == 64
-    assert est["model"]["model"] == "priorpose.cpu-small-v7"  # the registered name
+    from priorpose.models.registry import DEFAULT_MODEL, get_model
+
+    shipped = get_model(DEFAULT_MODEL).weights  # the metadata names the file that ran
+    assert est["model"]["name"] == Path(shipped.file).stem
+    assert est["model"]["sha256"] == shipped.sha256
+    assert est["model"]["model"] == DEFAULT_MODEL  # the registered name
     assert (tmp_path / "out" / "overlay.png").is_file()
     # the folder opens in the 3D viewer, with the observed points of every object
     assert main(["view", str(tmp_path / "out"), "--out", str(tmp_path / "view.html")]) == 0

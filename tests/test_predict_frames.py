@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from priorpose import CameraIntrinsics
 from priorpose.cli import main
+from priorpose.models.registry import DEFAULT_MODEL, get_model
 
 # a 320x240 CAMERA25-like camera: the tabletop segmenter still finds the objects, 4x cheaper
 CAM = CameraIntrinsics(288.75, 288.75, 159.5, 119.5, 320, 240)
@@ -60,7 +62,8 @@ def test_folder_stream_writes_a_record_per_frame_and_survives_a_bad_frame(scenes
                                      "width": 320, "height": 240}
         assert rec["files"][0].endswith("_color.png") and rec["files"][1].endswith("_depth.png")
         m = rec["estimator"]
-        assert m["model"]["name"] == "priorpose-cpu-small-v7"
+        assert m["model"]["name"] == Path(get_model(DEFAULT_MODEL).weights.file).stem
+        assert m["model"]["sha256"] == get_model(DEFAULT_MODEL).weights.sha256
         assert m["backend"]["name"] == "priorpose"
         assert len(m["model"]["sha256"]) == 64 and m["priorpose_version"]
         assert [o["detection"] for o in rec["objects"]] == list(range(len(rec["objects"])))
