@@ -88,3 +88,32 @@ def test_tables_average_seeds_and_report_the_seed_spread():
 def test_latency_of_a_variant_is_measured():
     lat = variant_latency("k32", repeats=1)
     assert lat["ms_per_object_B1"] > 0 and lat["ms_per_object_B8"] > 0
+
+
+def test_variants_keep_only_those_rows_and_an_unknown_one_is_named(tiny_root):
+    s = AblationSettings(data=str(tiny_root / "data"), out=str(tiny_root / "runs"), steps=1,
+                         batch_size=2, extra=("data.n_points=64", "data.crop_size=32"))
+    with pytest.raises(UnknownNameError, match="'dense'.*noprior"):
+        run_ablation(["A"], s, variants=["dense"])  # a Table C row, not one of A's
+    summary = run_ablation(["A"], s, seeds=[0], full_seeds=[0], variants=["noprior", "full"],
+                           log=lambda *_: None)
+    assert [(r["variant"], r["seed"]) for r in summary["runs"]] == [("noprior", 0), ("full", 0)]
+    assert sorted(p.name for p in (tiny_root / "runs").iterdir() if p.is_dir()) == [
+        "full-s0", "noprior-s0"]
+    md = (tiny_root / "runs" / "tables.md").read_text()
+    rows = [line.split(" | ")[0] for line in md.splitlines() if line.startswith("| ")][1:]
+    assert rows == ["| No-Prior", "| Full"]
+
+
+def test_every_variant_with_two_seeds_gets_its_spread():
+    def row(name, seed, x):
+        return {"variant": name, "seed": seed,
+                "mAP_official": {m: x for m in ("IoU50", "IoU75", "5deg2cm", "5deg5cm",
+                                                "10deg2cm", "10deg5cm")}}
+
+    summary = {"settings": {"steps": 5, "batch_size": 2, "data": "d", "test_split": "test"},
+               "runs": [row("noprior", 0, 4.0), row("noprior", 1, 6.0), row("full", 0, 10.0),
+                        row("full", 1, 20.0)]}
+    md = format_tables(summary, ["A"])
+    assert "Seed noise, No-Prior over seeds [0, 1]: IoU50 4.0-6.0" in md
+    assert "Seed noise, Full over seeds [0, 1]: IoU50 10.0-20.0" in md

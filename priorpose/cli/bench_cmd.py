@@ -86,7 +86,10 @@ def _run_ablation(args: argparse.Namespace) -> int:
                                 threads=args.threads_per_job, extra=tuple(args.overrides))
     seeds = [int(x) for x in args.seeds.split(",")]
     full_seeds = [int(x) for x in args.full_seeds.split(",")] if args.full_seeds else []
-    summary = run_ablation(tables, settings, seeds, full_seeds, jobs=args.jobs)
+    variants = ([v.strip() for v in args.variants.split(",") if v.strip()]
+                if args.variants else None)
+    summary = run_ablation(tables, settings, seeds, full_seeds, jobs=args.jobs,
+                           variants=variants)
     print(format_tables(summary, tables))
     print(f"wrote {Path(args.runs) / 'summary.json'} and {Path(args.runs) / 'tables.md'}")
     return 0
@@ -253,6 +256,9 @@ def register(subparsers) -> None:
     rt.add_argument("--batches", default="1,8", help="network batch sizes (comma list)")
     a = p.add_argument_group("ablation")
     a.add_argument("--tables", default="A,B,C", help="tables to build, from A, B, C")
+    a.add_argument("--variants", default=None,
+                   help="only these rows of the tables (comma list, e.g. noprior,full: the "
+                        "prior's gain alone; default: every row)")
     a.add_argument("--data", default="data/synthnocs",
                    help="SynthNOCS root with train/ (val/) test/ splits")
     a.add_argument("--runs", default="runs/ablation", help="folder of the variants' runs")

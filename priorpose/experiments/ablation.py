@@ -275,12 +275,19 @@ def _init_worker(threads: int) -> None:
 def run_ablation(
     tables: Sequence[str], settings: AblationSettings, seeds: Sequence[int] = (0,),
     full_seeds: Sequence[int] = (0, 1), jobs: int = 1, log: Any = print,
+    variants: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Train and evaluate every variant of ``tables``; returns ``{"runs": [...], "latency"}``.
 
     ``seeds`` applies to every variant, ``full_seeds`` adds seeds of ``full`` (the noise
-    estimate). ``jobs`` variants train at once, each in its own process with
-    ``settings.threads`` torch threads (2 jobs x 1 thread beat 1 x 2 by ~30 % on 2 cores).
+    estimate). ``variants`` keeps only those rows of ``tables`` (e.g. ``["noprior",
+    "full"]``: the prior's gain alone); None keeps every row. ``jobs`` variants train at
+    once, each in its own process with ``settings.threads`` torch threads (2 jobs x 1 thread
+    beat 1 x 2 by ~30 % on 2 cores).
+
+    Raises:
+        UnknownNameError: an unknown table, or a variant that is in none of ``tables``.
+        ConfigError: ``jobs`` < 1.
     """
     for t in tables:
         if t not in TABLES:
@@ -288,6 +295,11 @@ def run_ablation(
     if jobs < 1:
         raise ConfigError(f"jobs must be >= 1, got {jobs}")
     names = list(dict.fromkeys(n for t in tables for n in TABLES[t]))
+    if variants is not None:
+        for n in variants:
+            if n not in names:
+                raise UnknownNameError(f"variant of tables {','.join(tables)}", n, names)
+        names = [n for n in names if n in variants]
     todo = [(n, s) for n in names for s in seeds]
     if "full" in names:
         todo += [("full", s) for s in full_seeds if ("full", s) not in todo]
@@ -338,12 +350,14 @@ def format_tables(summary: dict[str, Any], tables: Sequence[str]) -> str:
     st = summary["settings"]
     lines = [f"Each variant: {st['steps']} steps, batch {st['batch_size']}, SynthNOCS "
              f"`{st['data']}` {st['test_split']} split, GT masks, official-IoU mAP (%).", ""]
-    seeds_full = sorted(r["seed"] for r in runs if r["variant"] == "full")
-    if len(seeds_full) > 1:
-        full = [r["mAP_official"] for r in runs if r["variant"] == "full"]
-        spread = ", ".join(f"{m} {min(f[m] for f in full):.1f}-{max(f[m] for f in full):.1f}"
-                           for m in _METRICS)
-        lines += [f"Seed noise, Full over seeds {seeds_full}: {spread}.", ""]
+    for name in dict.fromkeys(r["variant"] for r in runs):  # every variant with 2+ seeds
+        rows = [r for r in runs if r["variant"] == name]
+        if len(rows) > 1:
+            maps = [r["mAP_official"] for r in rows]
+            spread = ", ".join(f"{m} {min(f[m] or 0.0 for f in maps):.1f}-"
+                               f"{max(f[m] or 0.0 for f in maps):.1f}" for m in _METRICS)
+            lines += [f"Seed noise, {VARIANTS[name].label} over seeds "
+                      f"{sorted(r['seed'] for r in rows)}: {spread}.", ""]
     for t in tables:
         cols = _TABLE_COLUMNS[t]
         extra = ["ms/obj B1", "ms/obj B8"] if t == "C" else []
