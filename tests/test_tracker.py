@@ -160,6 +160,39 @@ def test_the_network_check_replaces_a_yaw_the_registration_kept(frames, estimato
         PoseTracker(estimator, check_every=-1)
 
 
+def test_a_fresh_estimate_the_network_does_not_confirm_is_estimated_again(frames, estimator):
+    """A new track whose first full estimate was flipped (the camera turned by 180 deg about
+    its up axis, as a network flip of one frame leaves it; the score triggers are off, as
+    where the flipped shape fits as well): without confirmation the flip is carried on; with
+    ``confirm_frames: 1`` the network alone re-checks it on the next frame, disagrees, and
+    the full estimate of that frame replaces it; the tracks it confirms stay tracked."""
+    results = {}
+    for confirm in (0, 1):
+        tracker = PoseTracker(estimator, confirm_frames=confirm, min_score=-1e9,
+                              max_score_drop=1e9)
+        dets, _ = _gt_dets(frames[0])
+        tracker.update(frames[0].frame, dets)
+        camera = next(tr for tr in tracker.tracks if tr.category == "camera")
+        assert camera.estimated_frame == 0
+        flip = Rotation.from_rotvec(camera.pose.rotation[:, 1] * np.pi).as_matrix()
+        camera.pose = camera.pose.replace(rotation=flip @ camera.pose.rotation)
+        if camera.world_rotation is not None:  # motion: scene: the hypothesis is the world pose
+            camera.world_rotation = tracker.scene["camera"][:3, :3].T @ camera.pose.rotation
+        dets, oids = _gt_dets(frames[1])
+        out = tracker.update(frames[1].frame, dets)
+        obj = next(o for o in out if o.track_id == camera.id)
+        others = {o.mode for o in out if o.track_id != camera.id}
+        results[confirm] = (obj.mode, _errors(frames[1], oids[obj.detection], obj.pose), others,
+                            camera.estimated_frame)
+    mode, (rot, _), _, _ = results[0]
+    assert mode == "tracked" and rot > 170.0  # the flip stays
+    mode, (rot, trans), others, estimated = results[1]
+    assert mode == "redetected" and estimated == 1 and rot < 8.0 and trans < 2.0
+    assert others == {"tracked"}
+    with pytest.raises(ConfigError, match="confirm_frames"):
+        PoseTracker(estimator, confirm_frames=-1)
+
+
 def test_without_detections_objects_follow_their_own_masks(frames, estimator):
     tracker = PoseTracker(estimator, detect_every=3)
     track_of: dict[int, set[int]] = {}

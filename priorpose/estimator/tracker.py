@@ -171,6 +171,11 @@ class TrackerConfig:
         check_score_margin: that re-estimate replaces the tracked pose unless the tracked pose's
             shape score is higher by more than this (a flip the network keeps making scores
             clearly lower; a turn about a near-symmetry axis scores about the same).
+        confirm_frames: on the first ``confirm_frames`` frames after a full estimate (a new
+            track, a re-detection) the backend alone re-checks the object on every frame, and
+            one disagreement (``check_max_deg``) re-estimates it the same way: a flip the full
+            estimate made in one frame (a camera turned by 180°) is not carried on, since the
+            shape registration keeps whatever pose it starts from; 0: no confirmation.
         smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
             by slerp, translation linearly); 0 returns the refined pose as it is.
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
@@ -199,6 +204,7 @@ class TrackerConfig:
     check_max_deg: float = 15.0
     check_count: int = 2
     check_score_margin: float = 0.05
+    confirm_frames: int = 1
     smoothing: float = 0.0
     size: str = "track"
     scene_max_residual_m: float = 0.02
@@ -223,9 +229,10 @@ class TrackerConfig:
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
                 raise ConfigError(f"tracker {key} must be in [0, 1), got {v!r}")
-        v = self.check_every
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-            raise ConfigError(f"tracker check_every must be an integer >= 0, got {v!r}")
+        for key in ("check_every", "confirm_frames"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ConfigError(f"tracker {key} must be an integer >= 0, got {v!r}")
         if self.motion not in _MOTIONS:
             raise ConfigError(f"tracker motion {self.motion!r} is not valid. Valid: "
                               f"{list(_MOTIONS)}")
@@ -266,7 +273,8 @@ class Track:
         sizes: the sizes (m) since its last full estimate, one per frame.
         reconstruction: the backend's reconstruction from its last full estimate (its points
             are in the track's NOCS frame, so they follow the pose), or None.
-        start_frame: the tracker frame it started in; ``last_frame``: where it was last found.
+        start_frame: the tracker frame it started in; ``last_frame``: where it was last found;
+            ``estimated_frame``: where it was last estimated by the full estimator.
         missed: looked for and not found this many times in a row.
         disagreements: network checks in a row that put it elsewhere (``check_every``).
         world_rotation: ``motion: scene``: ``(3, 3)`` its rotation in the world frame (NOCS
@@ -287,6 +295,7 @@ class Track:
     reconstruction: Reconstruction | None
     start_frame: int
     last_frame: int
+    estimated_frame: int = 0
     missed: int = 0
     disagreements: int = 0
     world_rotation: np.ndarray | None = None
@@ -563,13 +572,19 @@ class PoseTracker:
         if tracked:
             refined, centres, batch, items = self._refine_tracked(frame, tracked, hyps)
             check = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
-            disagree = self._disagrees(batch, items, refined) if check else [False] * len(
-                tracked)
-            for job, pose, centre, off in zip(tracked, refined, centres, disagree):
+            young = [0 < self.frame_index - j.track.estimated_frame <= cfg.confirm_frames
+                     for j in tracked]
+            disagree = (self._disagrees(batch, items, refined, None if check else young)
+                        if check or any(young) else [False] * len(tracked))
+            for job, pose, centre, off, confirm in zip(tracked, refined, centres, disagree,
+                                                       young):
                 fit, ref = _fit_score(pose), job.track.reference_score
                 if check:
                     job.track.disagreements = job.track.disagreements + 1 if off else 0
-                if check and job.track.disagreements >= cfg.check_count:
+                if confirm and off:  # a fresh full estimate the network does not confirm
+                    job.track.disagreements = 0
+                    redetect.append((job, pose if pose.ok else None, cfg.check_score_margin))
+                elif check and job.track.disagreements >= cfg.check_count:
                     # the network keeps turning it elsewhere: a fresh estimate replaces it
                     job.track.disagreements = 0
                     redetect.append((job, pose if pose.ok else None, cfg.check_score_margin))
@@ -828,12 +843,13 @@ class PoseTracker:
         return poses, centres, batch, batch_items
 
     def _disagrees(self, batch: ObservationBatch | None, items: list[int],
-                   poses: list[ObjectPose]) -> list[bool]:
+                   poses: list[ObjectPose], only: list[bool] | None = None) -> list[bool]:
         """Per job: the backend alone, on the observations the refinement used (``batch``, of
         jobs ``items``), puts its object more than ``check_max_deg`` from its refined pose
-        (False where either pose is not ok or the backend fails)."""
+        (False where either pose is not ok or the backend fails); ``only``: check just the
+        jobs marked True (None: all)."""
         out = [False] * len(poses)
-        keep = [n for n, j in enumerate(items) if poses[j].ok]
+        keep = [n for n, j in enumerate(items) if poses[j].ok and (only is None or only[j])]
         if batch is None or not keep:
             return out
         sub = batch.subset(keep)
@@ -1016,6 +1032,7 @@ class PoseTracker:
             tr.sizes.append(pose.size.copy())
             size = np.mean(tr.sizes, axis=0) if cfg.size == "track" else pose.size
         else:  # a full estimate: the size and the reconstruction start again from it
+            tr.estimated_frame = self.frame_index
             tr.sizes = [pose.size.copy()]
             size = pose.size
             tr.reconstruction = pose.reconstruction
@@ -1044,7 +1061,7 @@ class PoseTracker:
                    pose.translation.copy() if centre is None else centre,
                    _plane_in_object(pose.extras.get("support_plane"), pose), _fit_score(pose),
                    [pose.size.copy()], pose.reconstruction,
-                   self.frame_index, self.frame_index)
+                   self.frame_index, self.frame_index, self.frame_index)
         self._next_id += 1
         self.tracks.append(tr)
         return tr
