@@ -68,15 +68,21 @@ def test_a_variant_trains_evaluates_and_is_not_rerun(tiny_root):
     assert (run / "result.json").stat().st_mtime_ns == mtime
 
 
-def test_tables_average_seeds_and_report_the_seed_spread():
-    def row(name, seed, x):
-        return {"variant": name, "seed": seed,
-                "mAP_official": {m: x for m in ("IoU50", "IoU75", "5deg2cm", "5deg5cm",
-                                                "10deg2cm", "10deg5cm")}}
+def _row(name, seed, x):
+    """A run record of ``name`` with every metric ``x``."""
+    return {"variant": name, "seed": seed,
+            "mAP_official": {m: x for m in ("IoU50", "IoU75", "5deg2cm", "5deg5cm",
+                                            "10deg2cm", "10deg5cm")}}
 
-    summary = {"settings": {"steps": 5, "batch_size": 2, "data": "d", "test_split": "test"},
-               "runs": [row("full", 0, 10.0), row("full", 1, 20.0), row("dense", 0, 7.0)],
-               "latency": {"full": {"ms_per_object_B1": 3.0, "ms_per_object_B8": 1.0}}}
+
+def _summary(runs, **extra):
+    return {"settings": {"steps": 5, "batch_size": 2, "data": "d", "test_split": "test"},
+            "runs": runs, **extra}
+
+
+def test_tables_average_seeds_and_report_the_seed_spread():
+    summary = _summary([_row("full", 0, 10.0), _row("full", 1, 20.0), _row("dense", 0, 7.0)],
+                       latency={"full": {"ms_per_object_B1": 3.0, "ms_per_object_B8": 1.0}})
     md = format_tables(summary, ["C"])
     assert "| Seeded (k=32) | seeded | 32 | 0.2 | 15.0 |" not in md  # label is the paper's
     full = next(line for line in md.splitlines() if line.startswith("| Full"))
@@ -106,14 +112,8 @@ def test_variants_keep_only_those_rows_and_an_unknown_one_is_named(tiny_root):
 
 
 def test_every_variant_with_two_seeds_gets_its_spread():
-    def row(name, seed, x):
-        return {"variant": name, "seed": seed,
-                "mAP_official": {m: x for m in ("IoU50", "IoU75", "5deg2cm", "5deg5cm",
-                                                "10deg2cm", "10deg5cm")}}
-
-    summary = {"settings": {"steps": 5, "batch_size": 2, "data": "d", "test_split": "test"},
-               "runs": [row("noprior", 0, 4.0), row("noprior", 1, 6.0), row("full", 0, 10.0),
-                        row("full", 1, 20.0)]}
+    summary = _summary([_row("noprior", 0, 4.0), _row("noprior", 1, 6.0), _row("full", 0, 10.0),
+                        _row("full", 1, 20.0)])
     md = format_tables(summary, ["A"])
     assert "Seed noise, No-Prior over seeds [0, 1]: IoU50 4.0-6.0" in md
     assert "Seed noise, Full over seeds [0, 1]: IoU50 10.0-20.0" in md

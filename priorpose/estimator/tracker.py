@@ -295,7 +295,7 @@ class Track:
     reconstruction: Reconstruction | None
     start_frame: int
     last_frame: int
-    estimated_frame: int = 0
+    estimated_frame: int
     missed: int = 0
     disagreements: int = 0
     world_rotation: np.ndarray | None = None
@@ -581,11 +581,9 @@ class PoseTracker:
                 fit, ref = _fit_score(pose), job.track.reference_score
                 if check:
                     job.track.disagreements = job.track.disagreements + 1 if off else 0
-                if confirm and off:  # a fresh full estimate the network does not confirm
-                    job.track.disagreements = 0
-                    redetect.append((job, pose if pose.ok else None, cfg.check_score_margin))
-                elif check and job.track.disagreements >= cfg.check_count:
-                    # the network keeps turning it elsewhere: a fresh estimate replaces it
+                if (confirm and off) or (check and job.track.disagreements >= cfg.check_count):
+                    # a fresh full estimate the network does not confirm, or a tracked pose it
+                    # keeps turning elsewhere: a fresh estimate competes with it
                     job.track.disagreements = 0
                     redetect.append((job, pose if pose.ok else None, cfg.check_score_margin))
                 elif fit is None or fit < cfg.min_score or (
