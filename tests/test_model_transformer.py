@@ -62,6 +62,28 @@ def test_routing_matches_reference(streams):
     assert torch.allclose(fast.q_seeds, ref.q_seeds, atol=1e-5)
 
 
+def test_prior_stream_is_the_same_from_the_cache_in_any_batch(streams):
+    # a category's prior is the same cloud in every frame: its seeds, q_hat and neighbourhoods
+    # are kept by the cloud's bytes; from the cache, in another batch order or with the prior
+    # repeated, every routing tensor equals the batch's own computation
+    from priorpose.models import transformer
+
+    obs, prior = streams
+    transformer._PRIOR_STREAMS.clear()
+    first = build_routing(obs, prior, 8, 6, 3)
+    assert len(transformer._PRIOR_STREAMS) == 2
+    again = build_routing(obs, prior, 8, 6, 3)
+    idx = torch.tensor([1, 0, 1])
+    shuffled = build_routing(obs[idx], prior[idx], 8, 6, 3)
+    with torch.enable_grad():  # a prior that needs a gradient is routed in the batch, uncached
+        batched = build_routing(obs, prior.clone().requires_grad_(), 8, 6, 3)
+    assert len(transformer._PRIOR_STREAMS) == 2
+    for name in first._fields:
+        assert torch.equal(getattr(first, name), getattr(again, name)), name
+        assert torch.equal(getattr(first, name), getattr(batched, name)), name
+        assert torch.equal(getattr(first, name)[idx], getattr(shuffled, name)), name
+
+
 def test_routing_without_prior_stream(streams):
     obs, _ = streams
     r = build_routing(obs, None, 8, 6, 3)

@@ -172,9 +172,11 @@ def ball_query(centres: torch.Tensor, points: torch.Tensor, radius: float, nsamp
     d = square_distance(centres, points)
     m = min(nsample, N)
     # the j-th in-range point by index is where the running count of in-range points first
-    # reaches j (a binary search per row: 1.4-2x faster idle than a top-k of index keys)
-    count = (d <= radius * radius).cumsum(-1)
-    j = torch.arange(1, m + 1, dtype=count.dtype, device=d.device)
+    # reaches j (a binary search per row: 1.4-2x faster idle than a top-k of index keys); the
+    # count in int32 (exact up to 2^31 points): a bool's default int64 cumsum takes a slow
+    # path, 10x slower on this project's CPU for 4 x 128 x 512
+    count = (d <= radius * radius).cumsum(-1, dtype=torch.int32)
+    j = torch.arange(1, m + 1, dtype=torch.int32, device=d.device)
     pos = torch.searchsorted(count, j.expand(*count.shape[:-1], m).contiguous())
     inside = pos < N
     nearest = d.argmin(-1, keepdim=True)

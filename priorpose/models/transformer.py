@@ -84,6 +84,38 @@ def _stream(xyz: torch.Tensor, n_seeds: int, knn_k: int, eps: float):
     return seed_idx, q, nbr, K
 
 
+#: the prior stream's seeds, ``q_hat`` and seed neighbourhoods per prior cloud: a category's
+#: prior is the same cloud in every frame, so inference computes them once per category
+#: (:func:`_prior_stream`). Parameter-free, so no weight change can make an entry stale.
+_PRIOR_STREAMS: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+_PRIOR_STREAMS_MAX = 64
+
+
+def _prior_stream(prior_xyz: torch.Tensor, n_seeds: int, knn_k: int, eps: float):
+    """:func:`_stream` of the prior clouds ``(B, M, 3)``, each computed alone (``B = 1``) and
+    kept by the cloud's bytes: one prior's seeds never depend on the batch it came in, and a
+    frame of known categories costs a dictionary look-up per object (session 11: FPS + kNN of
+    the prior stream were ~1 ms of the network's ~30 per object, one thread). Recorded graphs
+    (tracing, export, ``torch.compile``) and gradients through the coordinates compute them
+    in the batch instead."""
+    if (torch.jit.is_tracing() or torch.jit.is_scripting() or torch.compiler.is_compiling()
+            or prior_xyz.device.type != "cpu" or prior_xyz.requires_grad):
+        return _stream(prior_xyz, n_seeds, knn_k, eps)
+    rows = []
+    for cloud in prior_xyz:
+        key = (n_seeds, knn_k, eps, cloud.dtype, tuple(cloud.shape),
+               cloud.contiguous().numpy().tobytes())
+        hit = _PRIOR_STREAMS.get(key)
+        if hit is None:
+            s, q, nbr, _ = _stream(cloud.unsqueeze(0), n_seeds, knn_k, eps)
+            if len(_PRIOR_STREAMS) >= _PRIOR_STREAMS_MAX:
+                _PRIOR_STREAMS.pop(next(iter(_PRIOR_STREAMS)))  # oldest first
+            hit = _PRIOR_STREAMS[key] = (s[0], q[0], nbr[0])
+        rows.append(hit)
+    s, q, nbr = (torch.stack(parts) for parts in zip(*rows))
+    return s, q, nbr, s.shape[1]
+
+
 def _true_like(idx: torch.Tensor) -> torch.Tensor:
     # a tensor source, not the scalar ``True``: the TorchScript tracer has no scatter_ for a
     # bool scalar (docs/deploy.md)
@@ -110,7 +142,7 @@ def build_routing(obs_xyz: torch.Tensor, prior_xyz: torch.Tensor | None, n_obs_s
         allowed.scatter_(2, nbr_o, _true_like(nbr_o))
         return SeedRouting(s_o, None, allowed, q_o, torch.gather(q_o, 1, s_o))
     M = prior_xyz.shape[1]
-    s_p, q_p, nbr_p, Kp = _stream(prior_xyz, n_prior_seeds, knn_k, eps)
+    s_p, q_p, nbr_p, Kp = _prior_stream(prior_xyz, n_prior_seeds, knn_k, eps)
     allowed = torch.zeros(B, N + M, Ko + Kp, dtype=torch.bool, device=obs_xyz.device)
     allowed[:, :N].scatter_(2, nbr_o, _true_like(nbr_o))
     allowed[:, :N, Ko:] = True
