@@ -351,22 +351,28 @@ def _camera_error(rendered, first, T_cam_from_world) -> tuple[float, float]:
 def test_scene_motion_keeps_the_world_yaw_the_registration_cannot_see(estimator):
     """A mug with its handle in view among bowls and a can (val scene 8), the camera circling
     the table by 3°/frame: its tracked yaw drifts with the camera under ``motion: static``
-    (the registration of its body does not see the turn) and stays put under ``scene``."""
+    (the registration of its body does not see the turn) and stays put under ``scene``.
+    Both with the registration that starts at the finer distance (the default before
+    session 11), which the drift was measured with; the coarser default start pulls part of
+    a drifted yaw back (static ends at ~8° here), so ``scene`` is checked with it too."""
     from priorpose.eval.tracking import render_benchmark_sequences
 
     seq = render_benchmark_sequences(1, 6, 8, CAM, step_deg=3.0, split="val", nthreads=1)[0]
     mug = next(o.instance_id for o in seq[0].objects if o.category == "mug")
     assert seq[0].objects[mug - 1].handle_visible
+    fine = {"icp_distances": (0.04, 0.02)}
+    runs = {"static": {"motion": "static", **fine}, "scene": {"motion": "scene", **fine},
+            "scene, defaults": {}}
     errors = {}
-    for motion in ("static", "scene"):
-        tracker = PoseTracker(estimator, motion=motion)
-        errors[motion] = []
+    for name, overrides in runs.items():
+        tracker = PoseTracker(estimator, **overrides)
+        errors[name] = []
         for f, rendered in enumerate(seq):
             dets, oids = _gt_dets(rendered)
             out = tracker.update(rendered.frame, dets)
             obj = next(o for o in out if oids[o.detection] == mug)
-            errors[motion].append(_errors(rendered, mug, obj.pose)[0])
-            if motion == "scene" and f > 0:  # the camera from the objects' centres
+            errors[name].append(_errors(rendered, mug, obj.pose)[0])
+            if name != "static" and f > 0:  # the camera from the objects' centres
                 assert tracker.scene["estimated"] and tracker.scene["outliers"] == []
                 rot, trans = _camera_error(rendered, seq[0], tracker.scene["camera"])
                 assert rot < 2.5 and trans < 1.5, (f, rot, trans)
@@ -374,6 +380,7 @@ def test_scene_motion_keeps_the_world_yaw_the_registration_cannot_see(estimator)
     # frame 1's hypothesis is frame 0's pose (no camera motion known yet); from frame 2 on
     # the camera's motion is predicted
     assert max(errors["scene"][2:]) < 4.0, errors
+    assert max(errors["scene, defaults"][2:]) < 4.0, errors
 
 
 @pytest.fixture(scope="module")

@@ -27,8 +27,8 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
    ``align`` refiner (:mod:`priorpose.refine.align`), without the network: the hypothesis has
    no second rotation estimate, so the yaw search half-width is the tracker's
    ``search_width_deg`` (``n_hypotheses`` yaws across it; 1: the registration alone, which
-   follows a small turn by itself), the registration starts at the finer distances
-   ``icp_distances``, and the table plane is refitted from the carried one
+   follows a small turn by itself), the registration runs at the distances ``icp_distances``
+   (one coarse step, then the finest), and the table plane is refitted from the carried one
    (:func:`~priorpose.refine.support_plane.refit_support_plane`) instead of searched for by
    RANSAC. The other parameters (shape, up snapping, box re-measurement, score) are those of
    the estimator's own ``align`` refiner when it has one.
@@ -142,7 +142,8 @@ class TrackerConfig:
         n_hypotheses: yaws across ``+-search_width_deg`` (1: the registration from the
             hypothesis alone; odd numbers include the hypothesis' own yaw).
         icp_distances: coarse-to-fine registration distances of a tracked object (shape units,
-            as :class:`~priorpose.refine.align.AlignConfig`'s; it starts near the answer).
+            as :class:`~priorpose.refine.align.AlignConfig`'s): the refiner's coarsest and
+            finest, without the steps between (chosen on val, docs/tracking.md).
         min_score: re-detect a tracked object whose shape score is below this ...
         max_score_drop: ... or more than this below its running mean.
         score_momentum: weight of the past in that running mean (exponential, in [0, 1)).
@@ -191,7 +192,7 @@ class TrackerConfig:
     min_centre_distance_m: float = 0.03
     search_width_deg: float = 10.0
     n_hypotheses: int = 1
-    icp_distances: tuple[float, ...] = (0.04, 0.02)
+    icp_distances: tuple[float, ...] = (0.08, 0.02)
     min_score: float = 0.1
     max_score_drop: float = 0.2
     score_momentum: float = 0.7
