@@ -280,3 +280,27 @@ def test_min_height_drops_the_table_a_dilated_mask_takes_in():
     assert used(exact, 0.006) > 0.97 * used(exact, 0.0)
     with pytest.raises(ConfigError, match="min_height_m"):
         AlignConfig(min_height_m=-1.0)
+
+
+def test_revolution_height_remeasures_a_can_along_its_axis_only():
+    # a can 15 % short and 1 cm low: the registration cannot tell its height (the prior is
+    # stretched to the input's size) and `measure: box` skips bodies of revolution; with
+    # `measure_revolution_height` the observed interval along the axis gives height and centre
+    scene, obj = _scene_object("can")
+    batch = _batch(scene, obj)
+    gt = _gt_pose(obj)
+    up = gt.rotation[:, 1]
+    start = gt.replace(size=gt.size * np.array([1.0, 0.85, 1.0]),
+                       translation=gt.translation - 0.01 * up)
+    kept = AlignRefiner(AlignConfig()).refine(batch, [start])[0]
+    measured = AlignRefiner(AlignConfig(measure_revolution_height=True)).refine(batch, [start])[0]
+    assert kept.extras["refine"]["accepted"] and measured.extras["refine"]["accepted"]
+    assert kept.size[1] / gt.size[1] == pytest.approx(0.85)
+    assert 0.92 < measured.size[1] / gt.size[1] < 1.05
+    assert measured.size[0] == pytest.approx(kept.size[0]) and measured.size[2] == pytest.approx(
+        kept.size[2])  # across the axis: unchanged
+    vertical = [abs((p.translation - gt.translation) @ up) for p in (kept, measured)]
+    assert vertical[0] > 0.008 and vertical[1] < 0.005, vertical
+    lateral = [np.linalg.norm((d := p.translation - gt.translation) - (d @ up) * up)
+               for p in (kept, measured)]
+    assert lateral[1] == pytest.approx(lateral[0], abs=1e-9)  # only along the axis

@@ -227,6 +227,8 @@ def test_bad_input_and_config_raise_typed_errors(frames, estimator):
         PoseTracker(estimator, motion="kalman")
     with pytest.raises(ConfigError, match="smoothing must be in"):
         TrackerConfig(smoothing=1.0)
+    with pytest.raises(ConfigError, match="measure_height must be true or false"):
+        TrackerConfig(measure_height="yes")
     with pytest.raises(InvalidInputError, match="needs a PoseEstimator"):
         PoseTracker("default")  # type: ignore[arg-type]
     tracker = PoseTracker(estimator)

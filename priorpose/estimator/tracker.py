@@ -144,6 +144,10 @@ class TrackerConfig:
         icp_distances: coarse-to-fine registration distances of a tracked object (shape units,
             as :class:`~priorpose.refine.align.AlignConfig`'s): the refiner's coarsest and
             finest, without the steps between (chosen on val, docs/tracking.md).
+        measure_height: re-measure the height of a tracked body of revolution (bottle, can,
+            bowl) and its centre along its axis from the observed points
+            (:class:`~priorpose.refine.align.AlignConfig`'s ``measure_revolution_height``);
+            off, it keeps the first estimate's (chosen on val, docs/tracking.md).
         min_score: re-detect a tracked object whose shape score is below this ...
         max_score_drop: ... or more than this below its running mean.
         score_momentum: weight of the past in that running mean (exponential, in [0, 1)).
@@ -193,6 +197,7 @@ class TrackerConfig:
     search_width_deg: float = 10.0
     n_hypotheses: int = 1
     icp_distances: tuple[float, ...] = (0.08, 0.02)
+    measure_height: bool = True
     min_score: float = 0.1
     max_score_drop: float = 0.2
     score_momentum: float = 0.7
@@ -245,6 +250,9 @@ class TrackerConfig:
             raise ConfigError(f"tracker icp_distances must be a list of positive distances, "
                               f"got {d!r}")
         object.__setattr__(self, "icp_distances", tuple(float(x) for x in d))
+        if not isinstance(self.measure_height, (bool, np.bool_)):
+            raise ConfigError(f"tracker measure_height must be true or false, got "
+                              f"{self.measure_height!r}")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | TrackerConfig) -> TrackerConfig:
@@ -467,7 +475,8 @@ class PoseTracker:
             own, default_width_deg=cfg.search_width_deg,
             min_width_deg=min(own.min_width_deg, cfg.search_width_deg),
             full_circle_deg=max(own.full_circle_deg, cfg.search_width_deg + 1.0),
-            n_local=cfg.n_hypotheses, icp_distances=cfg.icp_distances),
+            n_local=cfg.n_hypotheses, icp_distances=cfg.icp_distances,
+            measure_revolution_height=cfg.measure_height),
             seed=estimator.config.seed)
         self.reset()
 

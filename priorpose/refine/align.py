@@ -146,6 +146,14 @@ class AlignConfig:
             extents) or ``"box"`` (extents and centre; objects without a continuous symmetry
             only: on a surface of revolution the observed interval across the axis is a chord,
             and the registration already centres it).
+        measure_revolution_height: with ``measure: box``, also re-measure the height of an
+            object with a continuous symmetry, and its centre along the axis (along it the
+            observed interval is the height, not a chord). Off by default (first 100 val
+            frames of the ``default`` preset level, and on 12 val tracking sequences the
+            independent predictions lost 0.835 -> 0.872 cm); on in the
+            :class:`~priorpose.estimator.PoseTracker`'s refiner (``measure_height``), where a
+            tracked body of revolution otherwise keeps its first estimate's height and
+            position along its axis (docs/tracking.md).
         icp_distances, icp_iterations, score_distance, rmse_weight, free_space_weight: the
             registration and score (``ShapeFitConfig``); the search starts finer than the
             geometric backend's since it starts near the answer.
@@ -181,6 +189,7 @@ class AlignConfig:
     shape: str = "prior"
     fit_scale: bool = False
     measure: str = "box"
+    measure_revolution_height: bool = False
     icp_distances: tuple[float, ...] = (0.08, 0.04, 0.02)
     icp_iterations: int = 30
     score_distance: float = 0.04
@@ -424,6 +433,8 @@ class AlignRefiner(Refiner):
             size = aligner.measure_size(R, t, size, symmetric)
         elif cfg.measure == "box" and not symmetric:
             t, size = aligner.measure_box(R, t, size)
+        elif cfg.measure == "box" and cfg.measure_revolution_height:
+            t, size = aligner.measure_box(R, t, size, axes=(1,))
         info.update(rotation_change_deg=geodesic_angle_deg(R, R0),
                     translation_change_m=float(np.linalg.norm(t - t0)),
                     scale_change=float(best.scale / s0 - 1.0))

@@ -386,14 +386,16 @@ class ShapeAligner:
             size[0] = size[2] = max(size[0], size[2])
         return size
 
-    def measure_box(self, R: np.ndarray, t: np.ndarray,
-                    size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(t, size)`` with the box re-measured on the axes the view covers: there the size
-        is the observed extent (as :meth:`measure_size`) and the centre the middle of the
-        observed interval; other axes keep ``t`` and ``size``. For objects without a
-        continuous symmetry (across a surface of revolution the interval is a chord)."""
+    def measure_box(self, R: np.ndarray, t: np.ndarray, size: np.ndarray,
+                    axes: tuple[int, ...] = (0, 1, 2)) -> tuple[np.ndarray, np.ndarray]:
+        """``(t, size)`` with the box re-measured on the canonical ``axes`` the view covers:
+        there the size is the observed extent (as :meth:`measure_size`) and the centre the
+        middle of the observed interval; other axes keep ``t`` and ``size``. All three axes
+        for objects without a continuous symmetry; for a surface of revolution only its axis
+        (``(1,)``): across it the observed interval is a chord, along it the height."""
         local = (self.points - t) @ R  # metric, canonical axes
         lo, hi = np.percentile(local, 0.5, axis=0), np.percentile(local, 99.5, axis=0)
         covered = (hi - lo >= 0.9 * size) & (hi - lo <= 1.5 * size)
+        covered &= np.isin(np.arange(3), axes)
         shift = np.where(covered, (lo + hi) / 2, 0.0)
         return t + R @ shift, np.where(covered, hi - lo, size)
