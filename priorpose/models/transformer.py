@@ -14,6 +14,7 @@ largest tensor is the ``(B, H, L, K)`` logit block, never ``L x L``.
 
 from __future__ import annotations
 
+import threading
 from typing import NamedTuple
 
 import torch
@@ -89,6 +90,7 @@ def _stream(xyz: torch.Tensor, n_seeds: int, knn_k: int, eps: float):
 #: (:func:`_prior_stream`). Parameter-free, so no weight change can make an entry stale.
 _PRIOR_STREAMS: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 _PRIOR_STREAMS_MAX = 64
+_PRIOR_STREAMS_LOCK = threading.Lock()  # estimators may run in several threads
 
 
 def _prior_stream(prior_xyz: torch.Tensor, n_seeds: int, knn_k: int, eps: float):
@@ -105,12 +107,15 @@ def _prior_stream(prior_xyz: torch.Tensor, n_seeds: int, knn_k: int, eps: float)
     for cloud in prior_xyz:
         key = (n_seeds, knn_k, eps, cloud.dtype, tuple(cloud.shape),
                cloud.contiguous().numpy().tobytes())
-        hit = _PRIOR_STREAMS.get(key)
+        with _PRIOR_STREAMS_LOCK:
+            hit = _PRIOR_STREAMS.get(key)
         if hit is None:
             s, q, nbr, _ = _stream(cloud.unsqueeze(0), n_seeds, knn_k, eps)
-            if len(_PRIOR_STREAMS) >= _PRIOR_STREAMS_MAX:
-                _PRIOR_STREAMS.pop(next(iter(_PRIOR_STREAMS)))  # oldest first
-            hit = _PRIOR_STREAMS[key] = (s[0], q[0], nbr[0])
+            hit = (s[0], q[0], nbr[0])
+            with _PRIOR_STREAMS_LOCK:
+                if len(_PRIOR_STREAMS) >= _PRIOR_STREAMS_MAX:
+                    _PRIOR_STREAMS.pop(next(iter(_PRIOR_STREAMS)))  # the oldest first
+                _PRIOR_STREAMS[key] = hit
         rows.append(hit)
     s, q, nbr = (torch.stack(parts) for parts in zip(*rows))
     return s, q, nbr, s.shape[1]
