@@ -69,15 +69,15 @@ def test_prior_stream_is_the_same_from_the_cache_in_any_batch(streams):
     from priorpose.models import transformer
 
     obs, prior = streams
-    transformer._PRIOR_STREAMS.clear()
+    transformer._prior_stream_of.cache_clear()
     first = build_routing(obs, prior, 8, 6, 3)
-    assert len(transformer._PRIOR_STREAMS) == 2
+    assert transformer._prior_stream_of.cache_info().currsize == 2
     again = build_routing(obs, prior, 8, 6, 3)
     idx = torch.tensor([1, 0, 1])
     shuffled = build_routing(obs[idx], prior[idx], 8, 6, 3)
     with torch.enable_grad():  # a prior that needs a gradient is routed in the batch, uncached
         batched = build_routing(obs, prior.clone().requires_grad_(), 8, 6, 3)
-    assert len(transformer._PRIOR_STREAMS) == 2
+    assert transformer._prior_stream_of.cache_info().currsize == 2
     for name in first._fields:
         assert torch.equal(getattr(first, name), getattr(again, name)), name
         assert torch.equal(getattr(first, name), getattr(batched, name)), name

@@ -14,7 +14,7 @@ largest tensor is the ``(B, H, L, K)`` logit block, never ``L x L``.
 
 from __future__ import annotations
 
-import threading
+import functools
 from typing import NamedTuple
 
 import torch
@@ -85,40 +85,31 @@ def _stream(xyz: torch.Tensor, n_seeds: int, knn_k: int, eps: float):
     return seed_idx, q, nbr, K
 
 
-#: the prior stream's seeds, ``q_hat`` and seed neighbourhoods per prior cloud: a category's
-#: prior is the same cloud in every frame, so inference computes them once per category
-#: (:func:`_prior_stream`). Parameter-free, so no weight change can make an entry stale.
-_PRIOR_STREAMS: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
-_PRIOR_STREAMS_MAX = 64
-_PRIOR_STREAMS_LOCK = threading.Lock()  # estimators may run in several threads
-
-
 def _prior_stream(prior_xyz: torch.Tensor, n_seeds: int, knn_k: int, eps: float):
     """:func:`_stream` of the prior clouds ``(B, M, 3)``, each computed alone (``B = 1``) and
-    kept by the cloud's bytes: one prior's seeds never depend on the batch it came in, and a
-    frame of known categories costs a dictionary look-up per object (session 11: FPS + kNN of
-    the prior stream were ~1 ms of the network's ~30 per object, one thread). Recorded graphs
-    (tracing, export, ``torch.compile``) and gradients through the coordinates compute them
-    in the batch instead."""
+    kept by the cloud's bytes (:func:`_prior_stream_of`): a category's prior is the same cloud
+    in every frame, one prior's seeds never depend on the batch it came in, and a frame of
+    known categories costs a cache look-up per object (session 11: FPS + kNN of the prior
+    stream were ~1 ms of the network's ~30 per object, one thread). Recorded graphs (tracing,
+    export, ``torch.compile``) and gradients through the coordinates compute them in the
+    batch instead."""
     if (torch.jit.is_tracing() or torch.jit.is_scripting() or torch.compiler.is_compiling()
             or prior_xyz.device.type != "cpu" or prior_xyz.requires_grad):
         return _stream(prior_xyz, n_seeds, knn_k, eps)
-    rows = []
-    for cloud in prior_xyz:
-        key = (n_seeds, knn_k, eps, cloud.dtype, tuple(cloud.shape),
-               cloud.contiguous().numpy().tobytes())
-        with _PRIOR_STREAMS_LOCK:
-            hit = _PRIOR_STREAMS.get(key)
-        if hit is None:
-            s, q, nbr, _ = _stream(cloud.unsqueeze(0), n_seeds, knn_k, eps)
-            hit = (s[0], q[0], nbr[0])
-            with _PRIOR_STREAMS_LOCK:
-                if len(_PRIOR_STREAMS) >= _PRIOR_STREAMS_MAX:
-                    _PRIOR_STREAMS.pop(next(iter(_PRIOR_STREAMS)))  # the oldest first
-                _PRIOR_STREAMS[key] = hit
-        rows.append(hit)
+    rows = [_prior_stream_of(c.contiguous().numpy().tobytes(), tuple(c.shape), c.dtype,
+                             n_seeds, knn_k, eps) for c in prior_xyz]
     s, q, nbr = (torch.stack(parts) for parts in zip(*rows))
     return s, q, nbr, s.shape[1]
+
+
+@functools.lru_cache(maxsize=64)
+def _prior_stream_of(data: bytes, shape: tuple[int, ...], dtype: torch.dtype, n_seeds: int,
+                     knn_k: int, eps: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Seeds ``(K,)``, ``q_hat`` ``(M,)`` and seed neighbourhoods ``(M, k)`` of one prior
+    cloud given by its bytes (parameter-free, so no weight change can make an entry stale)."""
+    cloud = torch.frombuffer(bytearray(data), dtype=dtype).reshape(1, *shape)
+    s, q, nbr, _ = _stream(cloud, n_seeds, knn_k, eps)
+    return s[0], q[0], nbr[0]
 
 
 def _true_like(idx: torch.Tensor) -> torch.Tensor:

@@ -431,10 +431,8 @@ class AlignRefiner(Refiner):
         t = best.t
         if cfg.measure == "size":
             size = aligner.measure_size(R, t, size, symmetric)
-        elif cfg.measure == "box" and not symmetric:
-            t, size = aligner.measure_box(R, t, size)
-        elif cfg.measure == "box" and cfg.measure_revolution_height:
-            t, size = aligner.measure_box(R, t, size, axes=(1,))
+        elif cfg.measure == "box" and (not symmetric or cfg.measure_revolution_height):
+            t, size = aligner.measure_box(R, t, size, axes=(1,) if symmetric else (0, 1, 2))
         info.update(rotation_change_deg=geodesic_angle_deg(R, R0),
                     translation_change_m=float(np.linalg.norm(t - t0)),
                     scale_change=float(best.scale / s0 - 1.0))
