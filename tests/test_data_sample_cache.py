@@ -139,3 +139,60 @@ def test_small_objects_sample_all_their_pixels(root, tmp_path):
     m = int(cache.a["n_unique"][0, 0])
     assert m < 4096 and raw.n_unique == m
     assert len(np.unique(raw.points, axis=0)) == m  # all distinct pixels, then repeats
+
+
+def _age(folder, seconds_ago):
+    t = folder.stat().st_mtime - seconds_ago
+    os.utime(folder / "last_used", (t, t))
+
+
+def test_pruning_removes_the_least_recently_used_caches_beyond_the_budget(root, tmp_path):
+    from priorpose.data.sample_cache import cache_lock, prune_sample_caches
+
+    c = tmp_path / "c"
+    paths = [_dataset(root, c, crop_size=s).use_sample_cache(progress=False).path
+             for s in (32, 40, 48, 56)]
+    for k, p in enumerate(paths):  # opened in this order: 32 the oldest
+        assert (p / "last_used").is_file()
+        _age(p, 400 - 100 * k)
+    size = {p: sum(f.stat().st_size for f in p.iterdir()) for p in paths}
+    # opening the oldest again makes it the newest
+    again = _dataset(root, c, crop_size=32).use_sample_cache(progress=False).path
+    assert again == paths[0]
+    budget = size[paths[0]] + size[paths[3]] + size[paths[2]]
+    removed = prune_sample_caches(c, budget, keep=[paths[3]])
+    assert removed == [paths[1]]
+    assert all(p.is_dir() for p in (paths[0], paths[2], paths[3])) and not paths[1].exists()
+    # a folder another process holds (building or opening it) is skipped, the kept one stays
+    with cache_lock(c / f".{paths[2].name}.lock"):
+        assert prune_sample_caches(c, 0, keep=[paths[3]]) == [paths[0]]
+    assert paths[2].is_dir() and paths[3].is_dir()
+    assert prune_sample_caches(c, 0, keep=[paths[3]]) == [paths[2]]
+    assert [p.name for p in c.iterdir() if p.name.startswith("samples-")] == [paths[3].name]
+    # the index files are not the samples' budget: kept
+    assert list(c.glob("index-*.json"))
+
+
+def test_training_keeps_its_cache_folder_under_its_budget(root, tmp_path):
+    from types import SimpleNamespace
+
+    from priorpose.errors import ConfigError
+    from priorpose.train.build import build_datasets
+    from priorpose.train.config import DataConfig
+
+    model = SimpleNamespace(categories=nf.NOCS_CATEGORIES, n_obs=64, crop_size=32, n_prior=128)
+    c = tmp_path / "c"
+
+    def cfg(**kw):
+        return DataConfig(train_roots=[str(root / "train")], sample_cache=str(c), mask_prob=0.5,
+                          mask_dilate_px=3, **kw)
+
+    first = build_datasets(cfg(), model, seed=1)[0]._cache.path
+    second = build_datasets(cfg(sample_cache_max_gib=None), model, seed=2)[0]._cache.path
+    assert first != second and first.is_dir()  # None: nothing removed
+    with pytest.warns(UserWarning, match="removed the sample cache"):
+        third = build_datasets(cfg(sample_cache_max_gib=0), model, seed=3)[0]._cache.path
+    assert third.is_dir() and not first.exists() and not second.exists()
+    for bad in (-1, "big", float("nan"), True):
+        with pytest.raises(ConfigError, match="sample_cache_max_gib"):
+            cfg(sample_cache_max_gib=bad)

@@ -25,6 +25,10 @@ sizes and modification times of their files), the categories, ``min_points``, ``
 :data:`CACHE_VERSION`. A change to any of them builds a new folder; nothing is ever updated in
 place. A folder is built under a temporary name and renamed when complete, under a lock, so a
 killed build leaves no half cache and two processes never build the same one twice.
+
+Old folders are removed by :func:`prune_sample_caches` (least recently used first, never the
+one being opened): every open stamps a folder's ``last_used`` file, and training keeps the
+folder under ``data.sample_cache_max_gib`` in all.
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ if TYPE_CHECKING:
     from priorpose.data.samples import ObjectSampleDataset, RawSample
 
 __all__ = ["CACHE_VERSION", "default_cache_dir", "frames_fingerprint", "cache_lock",
-           "SampleCacheSpec", "SampleCache"]
+           "SampleCacheSpec", "SampleCache", "prune_sample_caches"]
 
 #: Bump when the same inputs would produce different cache contents. 2: frames whose depth
 #: fails :class:`~priorpose.core.frame.RGBDFrame`'s plausibility checks (added after 1) are
@@ -214,6 +218,7 @@ class SampleCache:
         with cache_lock(cache_dir / f".samples-{spec.key()}.lock"):
             if not (final / "meta.json").is_file():
                 cls._build(ds, spec, final, workers, progress)
+        _stamp_used(final)
         cache = cls(final)
         if len(cache) != len(ds):
             raise DatasetError(f"sample cache {final} holds {len(cache)} items, the dataset "
@@ -311,6 +316,76 @@ class SampleCache:
             model=np.asarray(a["model"][index]),
             handle_visible=bool(a["handle_visible"][index]),
         )
+
+
+def _stamp_used(folder: Path) -> None:
+    """Mark a sample cache as used now (its ``last_used`` file's mtime)."""
+    stamp = folder / "last_used"
+    try:
+        stamp.touch()
+    except OSError:  # a read-only cache folder: it is then never pruned as unused
+        pass
+
+
+def _last_used(folder: Path) -> float:
+    """When a sample cache was last opened (``meta.json``'s mtime for folders never opened)."""
+    for name in ("last_used", "meta.json"):
+        try:
+            return (folder / name).stat().st_mtime
+        except OSError:
+            continue
+    return 0.0
+
+
+def _folder_bytes(folder: Path) -> int:
+    return sum(f.stat().st_size for f in folder.iterdir() if f.is_file())
+
+
+def prune_sample_caches(cache_dir: Path, max_bytes: int, keep: Sequence[Path] = ()
+                        ) -> list[Path]:
+    """Remove the least recently used sample caches of ``cache_dir`` beyond ``max_bytes``.
+
+    Only complete ``samples-*`` folders are considered (a build's temporary folder is its
+    builder's); the folders in ``keep`` are never removed but count towards the total. A folder
+    is removed under its build lock, taken without waiting: one that another process is
+    building or opening right now is skipped. A process that has a removed cache open keeps
+    reading it (its memory maps hold the files until it closes them).
+
+    Args:
+        cache_dir: the cache folder (:func:`default_cache_dir` or ``data.sample_cache``).
+        max_bytes: the most the ``samples-*`` folders may hold together, bytes.
+        keep: folders never removed (the cache in use).
+
+    Returns:
+        The removed folders, oldest first.
+    """
+    keep_set = {Path(k).resolve() for k in keep}
+    try:
+        folders = [f for f in cache_dir.iterdir()
+                   if f.is_dir() and f.name.startswith("samples-") and (f / "meta.json").is_file()]
+    except OSError:
+        return []
+    sizes = {f: _folder_bytes(f) for f in folders}
+    total = sum(sizes.values())
+    removed: list[Path] = []
+    for f in sorted(folders, key=_last_used):
+        if total <= max_bytes:
+            break
+        if f.resolve() in keep_set:
+            continue
+        lock_path = cache_dir / f".{f.name}.lock"
+        with open(lock_path, "a") as lk:
+            try:
+                fcntl.flock(lk, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                continue
+            try:
+                shutil.rmtree(f, ignore_errors=True)
+            finally:
+                fcntl.flock(lk, fcntl.LOCK_UN)
+        total -= sizes[f]
+        removed.append(f)
+    return removed
 
 
 def index_cache_path(cache_dir: Path, root: Path, subset: str | None, fingerprint: str,

@@ -122,7 +122,16 @@ def _use_sample_cache(train: ObjectSampleDataset, data: DataConfig) -> None:
             stacklevel=3,
         )
         return
-    train.use_sample_cache(folder, variants=v, workers=max(1, min(os.cpu_count() or 1, 8)))
+    cache = train.use_sample_cache(folder, variants=v,
+                                   workers=max(1, min(os.cpu_count() or 1, 8)))
+    if data.sample_cache_max_gib is not None:
+        from priorpose.data.sample_cache import prune_sample_caches
+
+        for old in prune_sample_caches(folder, int(data.sample_cache_max_gib * 2**30),
+                                       keep=[cache.path]):
+            warnings.warn(f"removed the sample cache {old} (least recently used; the folder "
+                          f"holds over data.sample_cache_max_gib="
+                          f"{data.sample_cache_max_gib:g} GiB)", stacklevel=3)
 
 
 def describe(config: RunConfig) -> str:

@@ -79,6 +79,10 @@ class DataConfig:
             (:mod:`priorpose.data.sample_cache`); the index of the validation set too.
         sample_cache_variants: observations cached per object when masks are perturbed (the
             exact mask plus this minus one perturbed masks).
+        sample_cache_max_gib: the most the cache folder's sample caches may hold together,
+            GiB: when a run opens its cache, the least recently used others are removed
+            beyond it (:func:`~priorpose.data.sample_cache.prune_sample_caches`; the one in
+            use is always kept). None: never remove any.
     """
 
     train_roots: list[str] = field(default_factory=lambda: ["data/synthnocs/train"])
@@ -100,6 +104,7 @@ class DataConfig:
     hidden_handle_symmetric: bool = False
     sample_cache: str | bool = "auto"
     sample_cache_variants: int = 4
+    sample_cache_max_gib: float | None = 8.0
 
     def __post_init__(self) -> None:
         if isinstance(self.sample_cache, bool):  # YAML reads a bare off/false as False
@@ -119,6 +124,11 @@ class DataConfig:
                 raise ConfigError("data.root_weights does not combine with data.group_by_frame: "
                                   "set one of them")
             self.root_weights = [float(x) for x in w]
+        m = self.sample_cache_max_gib
+        if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float))
+                              or not math.isfinite(m) or m < 0):
+            raise ConfigError("data.sample_cache_max_gib must be a size in GiB (>= 0) or null, "
+                              f"got {m!r}")
         if self.sample_cache_variants < 1:
             raise ConfigError("data.sample_cache_variants must be >= 1, got "
                               f"{self.sample_cache_variants}")
