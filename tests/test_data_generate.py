@@ -73,3 +73,29 @@ def test_cli_and_synthnocs_recipe(tmp_path, capsys):
     with pytest.raises(KeyError):
         synthnocs_config("test", 10)
     assert np.isclose(replace(synthnocs_config("val")).intrinsics.fx, 577.5)
+
+
+def test_a_scene_no_depth_camera_could_measure_is_drawn_again(tmp_path):
+    """SynthNOCS train frame 1235's first scene puts the camera a centimetre or two from a
+    laptop (median depth under RGBDFrame's 3 cm); generation stopped there until it drew the
+    frame again. The redrawn frame reads back; frame 1234 keeps its first draw."""
+    from priorpose.data.generate import _render_one, redraw_seed
+    from priorpose.errors import InvalidInputError
+    from priorpose.synth import render_scene, sample_scene
+
+    cfg = synthnocs_config("train", frames=3000)
+    first = sample_scene(frame_seed(cfg.seed, "train", 1235), cfg.intrinsics, split="train",
+                         n_objects=cfg.n_objects, n_distractors=cfg.n_distractors)
+    with pytest.raises(InvalidInputError, match="closer than any depth camera"):
+        render_scene(first, cfg.depth_noise(), nthreads=1)
+    assert redraw_seed(cfg.seed, "train", 1235, 0) == frame_seed(cfg.seed, "train", 1235)
+    assert redraw_seed(cfg.seed, "train", 1235, 1) != redraw_seed(cfg.seed, "train", 1235, 0)
+    split = tmp_path / "train"
+    assert _render_one((cfg, str(split), 1235)) == (1235, 1)
+    assert _render_one((cfg, str(split), 1234)) == (1234, 0)
+    refs = nf.list_frames(tmp_path)
+    assert len(refs) == 2
+    for ref in refs:
+        fr = nf.read_frame(ref)  # the depth passes RGBDFrame's checks
+        assert float(np.median(fr.frame.depth[fr.frame.depth > 0])) > 0.1
+        assert fr.labeled_objects

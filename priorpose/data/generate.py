@@ -31,7 +31,8 @@ from priorpose.errors import DatasetError, InvalidInputError
 if TYPE_CHECKING:
     from priorpose.synth.meshes.user import UserMeshSet
 
-__all__ = ["GENERATOR_VERSION", "GenerationConfig", "frame_seed", "frame_prefix", "generate"]
+__all__ = ["GENERATOR_VERSION", "GenerationConfig", "frame_seed", "redraw_seed", "frame_prefix",
+           "generate"]
 
 #: Bump whenever the same seed would produce different files.
 GENERATOR_VERSION = "1"
@@ -115,21 +116,49 @@ class GenerationConfig:
         return d
 
 
-def _render_one(args: tuple[GenerationConfig, str, int]) -> int:
+#: Scenes drawn for one frame before generation gives up (see :func:`redraw_seed`).
+MAX_DRAWS = 8
+
+
+def redraw_seed(seed: int, split: str, index: int, draw: int) -> int:
+    """The scene seed of draw ``draw`` of frame ``index`` (draw 0: :func:`frame_seed`).
+
+    A drawn scene whose rendered depth is not what a depth camera could measure (its median
+    closer than :class:`~priorpose.core.frame.RGBDFrame` accepts: the camera a centimetre or
+    two from a large object) is drawn again with the next seed, so every written frame reads
+    back; the other frames are unchanged.
+    """
+    if draw == 0:
+        return frame_seed(seed, split, index)
+    ss = np.random.SeedSequence([int(seed), _SPLITS.index(split), int(index), int(draw)])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+def _render_one(args: tuple[GenerationConfig, str, int]) -> tuple[int, int]:
+    """Render and write frame ``index``; returns ``(index, draws beyond the first)``."""
     from priorpose.synth import render_scene, sample_scene
 
     cfg, split_dir, index = args
-    s = frame_seed(cfg.seed, cfg.split, index)
-    if cfg.meshes is not None:
-        scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
-                             user_meshes=cfg.meshes.instances(),
-                             n_distractors=cfg.n_distractors)
-    else:
-        scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
-                             n_distractors=cfg.n_distractors, categories=cfg.categories)
-    rendered = render_scene(scene, cfg.depth_noise(), nthreads=1)
-    write_frame(split_dir, frame_prefix(index), rendered, cfg.class_names)
-    return index
+    problem: InvalidInputError | None = None
+    for draw in range(MAX_DRAWS):
+        s = redraw_seed(cfg.seed, cfg.split, index, draw)
+        if cfg.meshes is not None:
+            scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
+                                 user_meshes=cfg.meshes.instances(),
+                                 n_distractors=cfg.n_distractors)
+        else:
+            scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
+                                 n_distractors=cfg.n_distractors, categories=cfg.categories)
+        try:
+            rendered = render_scene(scene, cfg.depth_noise(), nthreads=1)
+        except InvalidInputError as e:  # the frame's depth fails RGBDFrame's checks
+            problem = e
+            continue
+        write_frame(split_dir, frame_prefix(index), rendered, cfg.class_names)
+        return index, draw
+    raise DatasetError(f"frame {index} of {cfg.split}: none of {MAX_DRAWS} drawn scenes gave "
+                       f"a plausible frame (last: {problem}); check the camera intrinsics "
+                       "and the meshes' sizes")
 
 
 def _label_path(split_dir: Path, index: int) -> Path:
@@ -184,8 +213,10 @@ def generate(
     split_dir.mkdir(parents=True, exist_ok=True)
     man_path = split_dir / "manifest.json"
     recipe = config.recipe()
+    old_redrawn: dict[str, int] = {}
     if man_path.is_file():
         old = json.loads(man_path.read_text())
+        old_redrawn = dict(old.get("redrawn", {}))
         same = {k: old.get("recipe", {}).get(k) == recipe[k] for k in recipe if k != "frames"}
         if old.get("generator_version") != GENERATOR_VERSION or not all(same.values()):
             diff = [k for k, v in same.items() if not v]
@@ -194,24 +225,31 @@ def generate(
                 f"different recipe ({diff or 'version'}); use another --out folder"
             )
     todo = [i for i in range(config.frames) if not _label_path(split_dir, i).is_file()]
-    manifest = {"name": name, "generator_version": GENERATOR_VERSION, "recipe": recipe,
-                "frames": config.frames}
+    manifest: dict[str, Any] = {"name": name, "generator_version": GENERATOR_VERSION,
+                                "recipe": recipe, "frames": config.frames,
+                                "redrawn": old_redrawn}
     _write_json(man_path, {**manifest, "frames_complete": config.frames - len(todo)})
     bar = tqdm(total=config.frames, initial=config.frames - len(todo), disable=not progress,
                desc=f"synth {config.split}", unit="frame")
     jobs = [(config, str(split_dir), i) for i in todo]
+    redrawn: dict[int, int] = {}
     try:
         if workers <= 1:
-            for j in jobs:
-                _render_one(j)
+            done: Any = map(_render_one, jobs)
+            for index, draws in done:
+                if draws:
+                    redrawn[index] = draws
                 bar.update()
         else:
             ctx = mp.get_context("spawn")
             with ctx.Pool(workers) as pool:
-                for _ in pool.imap_unordered(_render_one, jobs, chunksize=1):
+                for index, draws in pool.imap_unordered(_render_one, jobs, chunksize=1):
+                    if draws:
+                        redrawn[index] = draws
                     bar.update()
     finally:
         bar.close()
+    manifest["redrawn"] = {**old_redrawn, **{str(k): v for k, v in sorted(redrawn.items())}}
     manifest.update(_count(split_dir, config.frames, config.class_names))
     _write_json(man_path, manifest)
     return manifest
