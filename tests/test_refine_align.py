@@ -304,3 +304,50 @@ def test_revolution_height_remeasures_a_can_along_its_axis_only():
     lateral = [np.linalg.norm((d := p.translation - gt.translation) - (d @ up) * up)
                for p in (kept, measured)]
     assert lateral[1] == pytest.approx(lateral[0], abs=1e-9)  # only along the axis
+
+
+@pytest.mark.parametrize("category", ["mug", "can"])
+def test_the_box_of_an_object_standing_on_the_table_starts_at_the_table(category):
+    # the points within min_height_m of the table are dropped, so the lowest observed point is
+    # at least 6 mm up: the box measured from it is short and its centre high (3 mm here);
+    # with floor_gap_m the bottom is the table
+    scene, obj = _scene_object(category)
+    batch = _batch(scene, obj)
+    gt = _gt_pose(obj)
+    up = gt.rotation[:, 1]
+    start = _turned(gt, 5.0)
+    out = {gap: AlignRefiner(AlignConfig(floor_gap_m=gap, measure_revolution_height=True))
+           .refine(batch, [start])[0] for gap in (0.0, 0.02)}
+    assert all(p.extras["refine"]["accepted"] for p in out.values())
+    vertical = {g: float((p.translation - gt.translation) @ up) for g, p in out.items()}
+    height = {g: p.size[1] / gt.size[1] for g, p in out.items()}
+    assert vertical[0.0] > 0.0025 and height[0.0] < 0.96, (vertical, height)
+    assert abs(vertical[0.02]) < 0.001 and height[0.02] == pytest.approx(1.0, abs=0.01)
+    with pytest.raises(ConfigError, match="floor_gap_m"):
+        AlignConfig(floor_gap_m=-0.01)
+
+
+def test_a_box_whose_lowest_point_is_well_above_the_table_keeps_its_bottom():
+    from priorpose.refine.shape_fit import ShapeAligner
+    from priorpose.refine.support_plane import SupportPlane
+
+    rng = np.random.default_rng(0)
+    frame = _scene_object("can")[0].frame
+    plane = SupportPlane(np.array([0.0, -1.0, 0.0]), 0.5, 1.0)  # y = 0.5 (camera y is down)
+    R = np.diag([1.0, -1.0, -1.0])  # object y up = -camera y: upright on the plane
+    size = np.array([0.06, 0.10, 0.06])
+
+    def measured(bottom, size):  # points of a box from `bottom` to 10 cm above the plane
+        pts = rng.uniform([-0.03, bottom, -0.03], [0.03, 0.10, 0.03], (4000, 3))
+        t = np.array([0.0, 0.45, 1.0])  # 5 cm above the plane
+        cam = (pts - [0, 0.05, 0]) @ R.T + t
+        al = ShapeAligner(cam, np.zeros((4, 3)), frame, plane)
+        return al.measure_box(R, t, size, floor_gap_m=0.02)
+
+    # the foot's points dropped (lowest 8 mm up): the table is its bottom
+    t_on, s_on = measured(0.008, size)
+    assert s_on[1] == pytest.approx(0.10, abs=0.001) and t_on[1] == pytest.approx(0.45, abs=5e-4)
+    # its lowest 3 cm unseen (lowest point 3 cm up, more than the gap): the observed interval
+    t_up, s_up = measured(0.03, np.array([0.06, 0.075, 0.06]))
+    assert s_up[1] == pytest.approx(0.07, abs=0.001)
+    assert t_up[1] == pytest.approx(0.45 - 0.015, abs=5e-4)

@@ -193,37 +193,6 @@ def test_a_fresh_estimate_the_network_does_not_confirm_is_estimated_again(frames
         PoseTracker(estimator, confirm_frames=-1)
 
 
-def test_size_frames_let_the_network_remeasure_a_body_of_revolution(frames, estimator):
-    """A tracked bottle whose first estimate is 20 % too thin keeps that radius (the refiner
-    does not re-measure a body of revolution across its axis); with ``size_frames: 3`` the
-    network's radii of the next three frames join its sizes and the radius comes back. The
-    camera (no continuous symmetry) has its size from the refiner's box either way."""
-    ratio, camera_sizes = {}, {}
-    for n in (0, 3):
-        tracker = PoseTracker(estimator, size_frames=n)
-        dets, oids = _gt_dets(frames[0])
-        out = tracker.update(frames[0].frame, dets)
-        bottle = next(tr for tr in tracker.tracks if tr.category == "bottle")
-        camera = next(tr for tr in tracker.tracks if tr.category == "camera")
-        first = bottle.pose.size.copy()
-        thin = first * np.array([0.8, 1.0, 0.8])
-        bottle.sizes = [thin]
-        bottle.pose = bottle.pose.replace(size=thin)
-        for k in range(1, 5):
-            dets, _ = _gt_dets(frames[k])
-            out = tracker.update(frames[k].frame, dets)
-            assert next(o.mode for o in out if o.track_id == bottle.id) == "tracked"
-        ratio[n] = float(np.mean(bottle.pose.size[[0, 2]] / first[[0, 2]]))
-        camera_sizes[n] = [s.copy() for s in camera.sizes]
-        assert len(bottle.sizes) == 5  # one size per frame
-    assert ratio[0] < 0.85  # the thin radius stays
-    assert ratio[3] > 0.9  # three network radii out of four sizes
-    for a, b in zip(camera_sizes[0], camera_sizes[3]):  # the camera's sizes are the same
-        np.testing.assert_allclose(a, b, rtol=1e-6)
-    with pytest.raises(ConfigError, match="size_frames"):
-        PoseTracker(estimator, size_frames=-1)
-
-
 def test_without_detections_objects_follow_their_own_masks(frames, estimator):
     tracker = PoseTracker(estimator, detect_every=3)
     track_of: dict[int, set[int]] = {}

@@ -181,12 +181,6 @@ class TrackerConfig:
             one disagreement (``check_max_deg``) re-estimates it the same way: a flip the full
             estimate made in one frame (a camera turned by 180°) is not carried on, since the
             shape registration keeps whatever pose it starts from; 0: no confirmation.
-        size_frames: on the first ``size_frames`` frames after a full estimate, the backend
-            alone also measures a tracked object with a continuous symmetry (a bottle, can or
-            bowl), and its size across the axis joins the track's sizes (``size: track``):
-            the refiner does not re-measure a body of revolution across its axis (the
-            observed interval is a chord), so without it the track keeps its first
-            estimate's radius, and the registration sets the axis by that radius; 0: off.
         smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
             by slerp, translation linearly); 0 returns the refined pose as it is.
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
@@ -217,7 +211,6 @@ class TrackerConfig:
     check_count: int = 2
     check_score_margin: float = 0.05
     confirm_frames: int = 1
-    size_frames: int = 0
     smoothing: float = 0.0
     size: str = "track"
     scene_max_residual_m: float = 0.02
@@ -242,7 +235,7 @@ class TrackerConfig:
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
                 raise ConfigError(f"tracker {key} must be in [0, 1), got {v!r}")
-        for key in ("check_every", "confirm_frames", "size_frames"):
+        for key in ("check_every", "confirm_frames"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ConfigError(f"tracker {key} must be an integer >= 0, got {v!r}")
@@ -589,21 +582,12 @@ class PoseTracker:
         if tracked:
             refined, centres, batch, items = self._refine_tracked(frame, tracked, hyps)
             check = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
-            age = [self.frame_index - j.track.estimated_frame for j in tracked]
-            young = [0 < a <= cfg.confirm_frames for a in age]
-            sizing = [0 < a <= cfg.size_frames and cfg.size == "track"
-                      and self._revolution(j.track.category) for a, j in zip(age, tracked)]
-            look = [y or z for y, z in zip(young, sizing)]
-            disagree, network = (
-                self._disagrees(batch, items, refined, None if check else look)
-                if check or any(look) else ([False] * len(tracked), [None] * len(tracked)))
-            for job, pose, centre, off, confirm, net, size_it in zip(
-                    tracked, refined, centres, disagree, young, network, sizing):
-                if size_it and net is not None and pose.ok:  # the network's radius joins
-                    size = pose.size.copy()
-                    size[[0, 2]] = net.size[[0, 2]]
-                    pose = pose.replace(size=size)
-                off = off and (confirm or check)
+            young = [0 < self.frame_index - j.track.estimated_frame <= cfg.confirm_frames
+                     for j in tracked]
+            disagree = (self._disagrees(batch, items, refined, None if check else young)
+                        if check or any(young) else [False] * len(tracked))
+            for job, pose, centre, off, confirm in zip(tracked, refined, centres, disagree,
+                                                       young):
                 fit, ref = _fit_score(pose), job.track.reference_score
                 if check:
                     job.track.disagreements = job.track.disagreements + 1 if off else 0
@@ -867,35 +851,26 @@ class PoseTracker:
         return poses, centres, batch, batch_items
 
     def _disagrees(self, batch: ObservationBatch | None, items: list[int],
-                   poses: list[ObjectPose], only: list[bool] | None = None
-                   ) -> tuple[list[bool], list[ObjectPose | None]]:
-        """Per job: whether the backend alone, on the observations the refinement used
-        (``batch``, of jobs ``items``), puts its object more than ``check_max_deg`` from its
-        refined pose (False where either pose is not ok or the backend fails), and the
-        backend's ok pose (None where not run, failed or not ok); ``only``: run it for just
-        the jobs marked True (None: all)."""
+                   poses: list[ObjectPose], only: list[bool] | None = None) -> list[bool]:
+        """Per job: the backend alone, on the observations the refinement used (``batch``, of
+        jobs ``items``), puts its object more than ``check_max_deg`` from its refined pose
+        (False where either pose is not ok or the backend fails); ``only``: check just the
+        jobs marked True (None: all)."""
         out = [False] * len(poses)
-        net: list[ObjectPose | None] = [None] * len(poses)
         keep = [n for n, j in enumerate(items) if poses[j].ok and (only is None or only[j])]
         if batch is None or not keep:
-            return out, net
+            return out
         sub = batch.subset(keep)
         try:
             network = self.estimator._run_backend(sub)
         except Exception:  # no second opinion this frame; the tracked poses stand
-            return out, net
+            return out
         for q, n, cat in zip(network, keep, sub.categories):
             j = items[n]
-            if isinstance(q, ObjectPose) and q.ok and _pose_problem(q) is None:
+            if q.ok:
                 e = pose_error(q, poses[j], is_y_symmetric(cat))
                 out[j] = bool(e.rotation_deg > self.config.check_max_deg)
-                net[j] = q
-        return out, net
-
-    def _revolution(self, category: str) -> bool:
-        """Whether ``category``'s prior has a continuous symmetry (a body of revolution)."""
-        prior = self.estimator.priors.get(category)
-        return prior is not None and prior.symmetry.kind == "continuous_y"
+        return out
 
     # -- motion: scene ----------------------------------------------------------------------
 

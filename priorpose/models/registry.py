@@ -7,8 +7,8 @@ observation contract (:class:`~priorpose.observation.ObservationSpec`: the ``n_o
 the SHA-256 of the release, and the category classifier shipped with it. The family is the
 backend that runs it (``priorpose``, ``priorpose-serial``, ``priorpose-noprior``); the tag is
 the architecture (``cpu-small``, ``paper``: no weights, train them) or a release
-(``cpu-small-v8``, the shipped one; ``cpu-small-v7``, ``-v6``, ``-v5`` and ``-v4``, the ones
-before, kept so that a config pinned to one gives the same poses).
+(``cpu-small-v9``, the shipped one; ``cpu-small-v8``, ``-v7``, ``-v6``, ``-v5`` and ``-v4``, the
+ones before, kept so that a config pinned to one gives the same poses).
 
 One factory, :func:`resolve_network_config` / :func:`create_network`, turns a model section
 (``"priorpose.cpu-small-v7"``, ``{name: priorpose.cpu-small, d_model: 64}``, the older
@@ -72,7 +72,7 @@ ARCHITECTURES: Mapping[str, ModelConfig] = MappingProxyType({
 })
 
 #: the model of the ``default`` and ``priorpose`` presets
-DEFAULT_MODEL = "priorpose.cpu-small-v8"
+DEFAULT_MODEL = "priorpose.cpu-small-v9"
 
 
 @dataclass(frozen=True)
@@ -241,7 +241,11 @@ _CPU_SMALL_RELEASES = (
      "(docs/model_zoo.md)"),
     ("cpu-small-v8", "priorpose-cpu-small-v8.safetensors",
      "8a361285ba734f3ad94df16164b98cabf7ed464862342a1578085b64506e9a6a",
-     "shipped: v7 trained for 144k more samples, 568k in all (docs/model_zoo.md)"),
+     "v7 trained for 144k more samples, 568k in all; shipped until 2026-12-17, twelfth "
+     "session (docs/model_zoo.md)"),
+    ("cpu-small-v9", "priorpose-cpu-small-v9.safetensors",
+     "0c7d0f195ebce0073b6cf605c899d3e4c43aa5ede6b2d8570a7f8a340c7ce508",
+     "shipped: v8 trained for 96k more samples, 664k in all (docs/model_zoo.md)"),
 )
 for _tag, _file, _sha, _description in _CPU_SMALL_RELEASES:
     register_model(PretrainedModel(

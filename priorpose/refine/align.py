@@ -174,6 +174,12 @@ class AlignConfig:
         min_height_m: with a support plane, observed points less than this (m) above it are
             dropped before the registration (the table a dilated mask takes in; chosen on val,
             docs/refinement.md); 0: kept.
+        floor_gap_m: ``measure: box`` of an object snapped upright on a support plane: where
+            its lowest observed point is at most this (m) above the plane, the bottom of its
+            box is the plane (it stands on it; the points within ``min_height_m`` of the
+            table are gone, so the lowest observed point is at least that high; val, v9:
+            IoU75 82.3 -> 83.2, pose metrics equal, docs/refinement.md); 0: the lowest
+            observed point, as before session 12.
     """
 
     use_support_plane: bool = True
@@ -203,6 +209,7 @@ class AlignConfig:
     outlier_std_ratio: float = 2.0
     workers: int = 1
     min_height_m: float = TABLE_HEIGHT_M
+    floor_gap_m: float = 0.02
 
     def __post_init__(self) -> None:
         if self.measure not in ("none", "size", "box"):
@@ -221,7 +228,7 @@ class AlignConfig:
                 raise ConfigError(f"{key} must be >= 1, got {getattr(self, key)}")
         for key in ("max_tilt_deg", "width_gain", "min_width_deg", "default_width_deg",
                     "full_circle_deg", "agreement_weight", "max_extra_rotation_deg",
-                    "min_height_m"):
+                    "min_height_m", "floor_gap_m"):
             if not float(getattr(self, key)) >= 0:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)}")
         if int(self.min_points) < 4:
@@ -432,7 +439,8 @@ class AlignRefiner(Refiner):
         if cfg.measure == "size":
             size = aligner.measure_size(R, t, size, symmetric)
         elif cfg.measure == "box" and (not symmetric or cfg.measure_revolution_height):
-            t, size = aligner.measure_box(R, t, size, axes=(1,) if symmetric else (0, 1, 2))
+            t, size = aligner.measure_box(R, t, size, axes=(1,) if symmetric else (0, 1, 2),
+                                          floor_gap_m=cfg.floor_gap_m if snapped else 0.0)
         info.update(rotation_change_deg=geodesic_angle_deg(R, R0),
                     translation_change_m=float(np.linalg.norm(t - t0)),
                     scale_change=float(best.scale / s0 - 1.0))

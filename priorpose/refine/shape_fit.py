@@ -387,14 +387,28 @@ class ShapeAligner:
         return size
 
     def measure_box(self, R: np.ndarray, t: np.ndarray, size: np.ndarray,
-                    axes: tuple[int, ...] = (0, 1, 2)) -> tuple[np.ndarray, np.ndarray]:
+                    axes: tuple[int, ...] = (0, 1, 2), floor_gap_m: float = 0.0
+                    ) -> tuple[np.ndarray, np.ndarray]:
         """``(t, size)`` with the box re-measured on the canonical ``axes`` the view covers:
         there the size is the observed extent (as :meth:`measure_size`) and the centre the
         middle of the observed interval; other axes keep ``t`` and ``size``. All three axes
         for objects without a continuous symmetry; for a surface of revolution only its axis
-        (``(1,)``): across it the observed interval is a chord, along it the height."""
+        (``(1,)``): across it the observed interval is a chord, along it the height.
+
+        ``floor_gap_m > 0`` with a support plane and ``R``'s up axis (canonical y) along its
+        normal: where the lowest observed point is at most this (m) above the plane, the
+        object stands on it and the bottom of its box is the plane, not the lowest point
+        (the points just above the table are dropped before the registration, and the
+        lowest are hidden by the object's own curve)."""
         local = (self.points - t) @ R  # metric, canonical axes
         lo, hi = np.percentile(local, 0.5, axis=0), np.percentile(local, 99.5, axis=0)
+        plane = self.plane
+        if floor_gap_m > 0 and plane is not None and 1 in axes:
+            cos = float(R[:, 1] @ plane.normal)
+            if cos > 0.99:  # upright on it
+                floor = -float(plane.height(t[None])[0]) / cos  # the plane along y, from t
+                if floor <= lo[1] <= floor + floor_gap_m:
+                    lo[1] = floor
         covered = (hi - lo >= 0.9 * size) & (hi - lo <= 1.5 * size)
         covered &= np.isin(np.arange(3), axes)
         shift = np.where(covered, (lo + hi) / 2, 0.0)
