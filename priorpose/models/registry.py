@@ -244,7 +244,7 @@ _CPU_SMALL_RELEASES = (
      "v7 trained for 144k more samples, 568k in all; shipped until 2026-12-17, twelfth "
      "session (docs/model_zoo.md)"),
     ("cpu-small-v9", "priorpose-cpu-small-v9.safetensors",
-     "0c7d0f195ebce0073b6cf605c899d3e4c43aa5ede6b2d8570a7f8a340c7ce508",
+     "7e7d4fb15d71e739f0c54cea46f9350753b677b082884e6b0be792771845a16e",
      "shipped: v8 trained for 96k more samples, 664k in all (docs/model_zoo.md)"),
 )
 for _tag, _file, _sha, _description in _CPU_SMALL_RELEASES:
