@@ -215,11 +215,11 @@ class SampleCache:
                       workers: int = 1, progress: bool = True) -> SampleCache:
         """The cache of ``ds`` under ``spec`` in ``cache_dir``, built first if absent."""
         final = cache_dir / f"samples-{spec.key()}"
-        with cache_lock(cache_dir / f".samples-{spec.key()}.lock"):
+        with cache_lock(cache_dir / f".samples-{spec.key()}.lock"):  # no pruning meanwhile
             if not (final / "meta.json").is_file():
                 cls._build(ds, spec, final, workers, progress)
-        _stamp_used(final)
-        cache = cls(final)
+            _stamp_used(final)
+            cache = cls(final)
         if len(cache) != len(ds):
             raise DatasetError(f"sample cache {final} holds {len(cache)} items, the dataset "
                                f"{len(ds)}: delete the folder to rebuild it")
