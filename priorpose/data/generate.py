@@ -12,10 +12,12 @@ resumes where it stopped. ``OUT/{split}/manifest.json`` records the recipe and t
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -139,16 +141,13 @@ def _render_one(args: tuple[GenerationConfig, str, int]) -> tuple[int, int]:
     from priorpose.synth import render_scene, sample_scene
 
     cfg, split_dir, index = args
+    objects: dict[str, Any] = ({"user_meshes": cfg.meshes.instances()} if cfg.meshes is not None
+                               else {"categories": cfg.categories})
     problem: InvalidInputError | None = None
     for draw in range(MAX_DRAWS):
-        s = redraw_seed(cfg.seed, cfg.split, index, draw)
-        if cfg.meshes is not None:
-            scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
-                                 user_meshes=cfg.meshes.instances(),
-                                 n_distractors=cfg.n_distractors)
-        else:
-            scene = sample_scene(s, cfg.intrinsics, split=cfg.split, n_objects=cfg.n_objects,
-                                 n_distractors=cfg.n_distractors, categories=cfg.categories)
+        scene = sample_scene(redraw_seed(cfg.seed, cfg.split, index, draw), cfg.intrinsics,
+                             split=cfg.split, n_objects=cfg.n_objects,
+                             n_distractors=cfg.n_distractors, **objects)
         try:
             rendered = render_scene(scene, cfg.depth_noise(), nthreads=1)
         except InvalidInputError as e:  # the frame's depth fails RGBDFrame's checks
@@ -234,19 +233,16 @@ def generate(
     jobs = [(config, str(split_dir), i) for i in todo]
     redrawn: dict[int, int] = {}
     try:
-        if workers <= 1:
-            done: Any = map(_render_one, jobs)
-            for index, draws in done:
+        with contextlib.ExitStack() as stack:
+            if workers <= 1:
+                results: Iterator[tuple[int, int]] = map(_render_one, jobs)
+            else:
+                pool = stack.enter_context(mp.get_context("spawn").Pool(workers))
+                results = pool.imap_unordered(_render_one, jobs, chunksize=1)
+            for index, draws in results:
                 if draws:
                     redrawn[index] = draws
                 bar.update()
-        else:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(workers) as pool:
-                for index, draws in pool.imap_unordered(_render_one, jobs, chunksize=1):
-                    if draws:
-                        redrawn[index] = draws
-                    bar.update()
     finally:
         bar.close()
     manifest["redrawn"] = {**old_redrawn, **{str(k): v for k, v in sorted(redrawn.items())}}

@@ -93,15 +93,25 @@ def _digest(parts: dict[str, Any]) -> str:
 
 
 @contextlib.contextmanager
-def cache_lock(path: Path) -> Iterator[None]:
-    """An exclusive ``flock`` on ``path`` (created), held for the ``with`` block."""
+def cache_lock(path: Path, wait: bool = True) -> Iterator[bool]:
+    """An exclusive ``flock`` on ``path`` (created), held for the ``with`` block; yields
+    whether it is held (always with ``wait``; without, False when another process holds it)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
         try:
-            yield
+            fcntl.flock(f, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _lock_path(folder: Path) -> Path:
+    """The build lock of the sample-cache folder ``folder`` (beside it, hidden)."""
+    return folder.with_name(f".{folder.name}.lock")
 
 
 def _write_json_atomic(path: Path, data: Any) -> None:
@@ -215,7 +225,7 @@ class SampleCache:
                       workers: int = 1, progress: bool = True) -> SampleCache:
         """The cache of ``ds`` under ``spec`` in ``cache_dir``, built first if absent."""
         final = cache_dir / f"samples-{spec.key()}"
-        with cache_lock(cache_dir / f".samples-{spec.key()}.lock"):  # no pruning meanwhile
+        with cache_lock(_lock_path(final)):  # no pruning meanwhile
             if not (final / "meta.json").is_file():
                 cls._build(ds, spec, final, workers, progress)
             _stamp_used(final)
@@ -373,16 +383,10 @@ def prune_sample_caches(cache_dir: Path, max_bytes: int, keep: Sequence[Path] = 
             break
         if f.resolve() in keep_set:
             continue
-        lock_path = cache_dir / f".{f.name}.lock"
-        with open(lock_path, "a") as lk:
-            try:
-                fcntl.flock(lk, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
+        with cache_lock(_lock_path(f), wait=False) as held:
+            if not held:
                 continue
-            try:
-                shutil.rmtree(f, ignore_errors=True)
-            finally:
-                fcntl.flock(lk, fcntl.LOCK_UN)
+            shutil.rmtree(f, ignore_errors=True)
         total -= sizes[f]
         removed.append(f)
     return removed
