@@ -116,6 +116,9 @@ def test_a_lost_object_is_redetected_under_its_id_or_dropped(frames, estimator, 
             assert rot < 8.0 and trans < 2.0
             if max_missed == 3:  # found again: the full estimator, under its old id
                 assert back.mode == "redetected" and back.track_id == track_of[0]
+                re = back.pose.extras["track"]["reestimate"]
+                assert re["reason"] == "lost" and re["tracked_score"] is None
+                assert re["fresh_score"] == back.pose.extras["track"]["fit_score"]
             else:  # dropped after one miss: a new track with a new id
                 assert back.mode == "new" and back.track_id == 3
     assert track_of[0] == track_of[1]
@@ -143,7 +146,11 @@ def test_a_wrong_hypothesis_drops_the_score_and_is_redetected(frames, estimator)
     assert obj.mode == "redetected"
     rot, trans = _errors(frames[2], oids[obj.detection], obj.pose)
     assert rot < 8.0 and trans < 2.0
-    assert all(o.mode == "tracked" for o in out if o.track_id != camera.id)
+    # why, and the two poses' shape scores: the fresh estimate's is the higher one
+    re = obj.pose.extras["track"]["reestimate"]
+    assert re["reason"] == "score" and re["fresh_score"] > re["tracked_score"]
+    assert all(o.mode == "tracked" and o.pose.extras["track"]["reestimate"] is None
+               for o in out if o.track_id != camera.id)
 
 
 def test_the_network_check_replaces_a_yaw_the_registration_kept(frames, estimator):
@@ -158,11 +165,12 @@ def test_the_network_check_replaces_a_yaw_the_registration_kept(frames, estimato
                               icp_distances=[0.02, 0.01], min_score=-1e9, max_score_drop=1e9)
         camera, out, oids = _camera_turned_on_frame_2(frames, tracker, 15)
         obj = next(o for o in out if o.track_id == camera.id)
-        result[check] = obj.mode, _errors(frames[2], oids[obj.detection], obj.pose)
-    mode, (rot, _) = result[0]
+        result[check] = (obj.mode, _errors(frames[2], oids[obj.detection], obj.pose),
+                         obj.pose.extras["track"]["reestimate"])
+    mode, (rot, _), _ = result[0]
     assert mode == "tracked" and rot > 8.0
-    mode, (rot, trans) = result[1]
-    assert mode == "redetected" and rot < 5.0 and trans < 2.0
+    mode, (rot, trans), re = result[1]
+    assert mode == "redetected" and rot < 5.0 and trans < 2.0 and re["reason"] == "check"
     with pytest.raises(ConfigError, match="check_every"):
         PoseTracker(estimator, check_every=-1)
 
@@ -190,12 +198,13 @@ def test_a_fresh_estimate_the_network_does_not_confirm_is_estimated_again(frames
         obj = next(o for o in out if o.track_id == camera.id)
         others = {o.mode for o in out if o.track_id != camera.id}
         results[confirm] = (obj.mode, _errors(frames[1], oids[obj.detection], obj.pose), others,
-                            camera.estimated_frame)
-    mode, (rot, _), _, _ = results[0]
+                            camera.estimated_frame, obj.pose.extras["track"]["reestimate"])
+    mode, (rot, _), _, _, _ = results[0]
     assert mode == "tracked" and rot > 170.0  # the flip stays
-    mode, (rot, trans), others, estimated = results[1]
+    mode, (rot, trans), others, estimated, _ = results[1]
     assert mode == "redetected" and estimated == 1 and rot < 8.0 and trans < 2.0
     assert others == {"tracked"}
+    assert results[1][4]["reason"] == "confirm"
     with pytest.raises(ConfigError, match="confirm_frames"):
         PoseTracker(estimator, confirm_frames=-1)
 

@@ -576,9 +576,9 @@ class PoseTracker:
         results: list[TrackedObject] = []
         tracked = [j for j in jobs if j.track.last_frame == self.frame_index - 1]
         # (job, its tracked pose where its score dropped or the network disagreed, None where
-        # it was lost; how much higher the tracked pose must score to be kept)
-        redetect: list[tuple[_Job, ObjectPose | None, float]] = [
-            (j, None, 0.0) for j in jobs if j.track.last_frame != self.frame_index - 1]
+        # it was lost; how much higher the tracked pose must score to be kept; why)
+        redetect: list[tuple[_Job, ObjectPose | None, float, str]] = [
+            (j, None, 0.0, "lost") for j in jobs if j.track.last_frame != self.frame_index - 1]
         if tracked:
             refined, centres, batch, items = self._refine_tracked(frame, tracked, hyps)
             check = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
@@ -595,10 +595,11 @@ class PoseTracker:
                     # a fresh full estimate the network does not confirm, or a tracked pose it
                     # keeps turning elsewhere: a fresh estimate competes with it
                     job.track.disagreements = 0
-                    redetect.append((job, pose if pose.ok else None, cfg.check_score_margin))
+                    redetect.append((job, pose if pose.ok else None, cfg.check_score_margin,
+                                     "confirm" if confirm and off else "check"))
                 elif fit is None or fit < cfg.min_score or (
                         ref is not None and fit < ref - cfg.max_score_drop):
-                    redetect.append((job, pose if pose.ok else None, 0.0))
+                    redetect.append((job, pose if pose.ok else None, 0.0, "score"))
                 else:
                     results.append(self._accept(job, pose, "tracked", frame, hyps, centre))
         timings["track"] = 1e3 * (time.perf_counter() - t)
@@ -606,15 +607,18 @@ class PoseTracker:
         t = time.perf_counter()
         if redetect:
             poses = self.estimator.predict(frame, [Detection(j.mask, j.track.category, j.score)
-                                                   for j, _, _ in redetect])
-            for (job, tracked_pose, margin), pose in zip(redetect, poses):
+                                                   for j, _, _, _ in redetect])
+            for (job, tracked_pose, margin, reason), pose in zip(redetect, poses):
                 mode = "redetected"
+                a = _fit_score(pose) if pose.ok else None
+                b = None if tracked_pose is None else _fit_score(tracked_pose)
                 if tracked_pose is not None:  # the better of the two on this observation
-                    a, b = _fit_score(pose), _fit_score(tracked_pose)
-                    if b is not None and (not pose.ok or a is None or b > a + margin):
+                    if b is not None and (a is None or b > a + margin):
                         pose, mode = tracked_pose, "tracked"
                 if pose.ok:
-                    results.append(self._accept(job, pose, mode, frame, hyps, None))
+                    results.append(self._accept(job, pose, mode, frame, hyps, None,
+                                                {"reason": reason, "fresh_score": a,
+                                                 "tracked_score": b}))
                 else:
                     job.track.missed += 1
         if new:
@@ -1028,8 +1032,10 @@ class PoseTracker:
             tr.world_rotation = A.T @ tr.pose.rotation
 
     def _accept(self, job: _Job, pose: ObjectPose, mode: str, frame: RGBDFrame,
-                hyps: dict[int, ObjectPose], centre: np.ndarray | None) -> TrackedObject:
-        """Update the job's track with its pose of this frame and return it as a result."""
+                hyps: dict[int, ObjectPose], centre: np.ndarray | None,
+                reestimate: dict[str, Any] | None = None) -> TrackedObject:
+        """Update the job's track with its pose of this frame and return it as a result
+        (``reestimate``: why the full estimator ran for it and the two shape scores)."""
         cfg, tr = self.config, job.track
         fit = _fit_score(pose)
         if fit is not None:
@@ -1061,7 +1067,7 @@ class PoseTracker:
             tr.points_centre = centre
         tr.last_frame = self.frame_index
         tr.missed = 0
-        return self._output(tr, pose, job.mask, job.detection, job.score, mode)
+        return self._output(tr, pose, job.mask, job.detection, job.score, mode, reestimate)
 
     def _start(self, pose: ObjectPose, mask: np.ndarray, frame: RGBDFrame) -> Track:
         centre = _box_and_centre(frame, mask)[1]
@@ -1075,8 +1081,9 @@ class PoseTracker:
         return tr
 
     def _output(self, tr: Track, pose: ObjectPose, mask: np.ndarray, k: int | None,
-                score: float, mode: str) -> TrackedObject:
+                score: float, mode: str, reestimate: dict[str, Any] | None = None
+                ) -> TrackedObject:
         info = {"id": tr.id, "mode": mode, "age": self.frame_index - tr.start_frame,
-                "fit_score": _fit_score(pose)}
+                "fit_score": _fit_score(pose), "reestimate": reestimate}
         pose = pose.replace(extras={**pose.extras, "track": info})
         return TrackedObject(tr.id, pose, mask, k, mode, float(score))
