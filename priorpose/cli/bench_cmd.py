@@ -99,6 +99,7 @@ def _tracker_overrides(pairs: list[str]) -> dict[str, Any]:
     """``KEY=VALUE`` tracker settings, values read as YAML (``detect_every=3``)."""
     import yaml
 
+    from priorpose.core.yaml_values import parse_value
     from priorpose.errors import ConfigError
 
     out: dict[str, Any] = {}
@@ -106,7 +107,10 @@ def _tracker_overrides(pairs: list[str]) -> dict[str, Any]:
         key, sep, value = kv.partition("=")
         if not sep or not key:
             raise ConfigError(f"--track-set takes KEY=VALUE, got {kv!r}")
-        out[key.strip()] = yaml.safe_load(value)
+        try:
+            out[key.strip()] = parse_value(value)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"--track-set {kv!r}: value is not valid YAML ({e})") from None
     return out
 
 

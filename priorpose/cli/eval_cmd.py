@@ -82,13 +82,15 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     key, ``refine.workers``, sets one parameter of a section: :func:`load_config`)."""
     import yaml
 
+    from priorpose.core.yaml_values import parse_value
+
     out: dict[str, Any] = {}
     for item in items:
         key, sep, raw = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError(f"--set {item!r} must look like key=value")
         try:
-            out[key.strip()] = yaml.safe_load(raw)
+            out[key.strip()] = parse_value(raw)
         except yaml.YAMLError as e:
             raise ConfigError(f"--set {item!r}: value is not valid YAML ({e})") from None
     return out

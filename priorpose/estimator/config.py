@@ -29,6 +29,7 @@ from typing import Any
 import yaml
 
 from priorpose.checks import check_known_keys
+from priorpose.core.yaml_values import load_yaml
 from priorpose.errors import ConfigError, UnknownNameError
 from priorpose.observation import ObservationSpec
 
@@ -253,7 +254,7 @@ def _read_file(path: Path) -> Any:
     try:
         if path.suffix == ".toml":
             return tomllib.loads(text)
-        return yaml.safe_load(text) or {}
+        return load_yaml(text) or {}
     except (yaml.YAMLError, tomllib.TOMLDecodeError) as e:
         raise ConfigError(f"config file {path} is not valid {path.suffix[1:].upper()}: {e}") from e
 

@@ -29,6 +29,7 @@ from typing import Any
 import yaml
 
 from priorpose.checks import dataclass_from_dict
+from priorpose.core.yaml_values import load_yaml, parse_value
 from priorpose.errors import ConfigError, UnknownNameError
 
 __all__ = [
@@ -285,7 +286,7 @@ def apply_overrides(d: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
         if not parts:
             raise ConfigError(f"override {item!r} has an empty key")
         try:
-            value = yaml.safe_load(raw) if raw.strip() else ""
+            value = parse_value(raw)
         except yaml.YAMLError as e:
             raise ConfigError(f"override {item!r}: value is not valid YAML ({e})") from None
         node = out
@@ -327,7 +328,7 @@ def load_run_config(name_or_path: str | Path, overrides: list[str] | None = None
             raise UnknownNameError("training config", str(name_or_path), list_train_configs())
         text, name = candidate.read_text(), stem
     try:
-        raw = yaml.safe_load(text) or {}
+        raw = load_yaml(text) or {}
     except yaml.YAMLError as e:
         raise ConfigError(f"training config {name_or_path}: invalid YAML ({e})") from None
     if overrides:
