@@ -90,6 +90,8 @@ def test_track_ids_are_stable_and_poses_follow_the_ground_truth(frames, estimato
     assert all(m in ("tracked", "redetected") for m in modes)
     assert modes.count("tracked") >= 0.8 * len(modes)
     assert set(tracker.timings_ms) == {"segment", "track", "estimate", "total"}
+    # tracks of the caller's detections: the network alone confirms them (confirm_with: auto)
+    assert not any(tr.segmented for tr in tracker.tracks)
 
 
 @pytest.mark.parametrize("max_missed", [3, 1])
@@ -182,9 +184,10 @@ def test_a_fresh_estimate_the_network_does_not_confirm_is_estimated_again(frames
     ``confirm_frames: 1`` the network alone re-checks it on the next frame, disagrees, and
     the full estimate of that frame replaces it; the tracks it confirms stay tracked."""
     results = {}
-    for confirm in (0, 1):
-        tracker = PoseTracker(estimator, confirm_frames=confirm, min_score=-1e9,
-                              max_score_drop=1e9)
+    for confirm in (0, 1, "estimator"):
+        tracker = PoseTracker(estimator, confirm_frames=int(bool(confirm)), min_score=-1e9,
+                              max_score_drop=1e9,
+                              confirm_with="estimator" if confirm == "estimator" else "network")
         dets, _ = _gt_dets(frames[0])
         tracker.update(frames[0].frame, dets)
         camera = next(tr for tr in tracker.tracks if tr.category == "camera")
@@ -197,16 +200,24 @@ def test_a_fresh_estimate_the_network_does_not_confirm_is_estimated_again(frames
         out = tracker.update(frames[1].frame, dets)
         obj = next(o for o in out if o.track_id == camera.id)
         others = {o.mode for o in out if o.track_id != camera.id}
+        confirmed = {o.pose.extras["track"]["reestimate"]["reason"] for o in out
+                     if o.track_id != camera.id and o.pose.extras["track"]["reestimate"]}
         results[confirm] = (obj.mode, _errors(frames[1], oids[obj.detection], obj.pose), others,
-                            camera.estimated_frame, obj.pose.extras["track"]["reestimate"])
-    mode, (rot, _), _, _, _ = results[0]
+                            camera.estimated_frame, obj.pose.extras["track"]["reestimate"],
+                            confirmed)
+    mode, (rot, _), _, _, _, _ = results[0]
     assert mode == "tracked" and rot > 170.0  # the flip stays
-    mode, (rot, trans), others, estimated, _ = results[1]
-    assert mode == "redetected" and estimated == 1 and rot < 8.0 and trans < 2.0
-    assert others == {"tracked"}
-    assert results[1][4]["reason"] == "confirm"
+    for confirm in (1, "estimator"):
+        mode, (rot, trans), others, estimated, why, confirmed = results[confirm]
+        assert mode == "redetected" and estimated == 1 and rot < 8.0 and trans < 2.0
+        assert others == {"tracked"} and why["reason"] == "confirm"
+    # the network alone re-checks the others; the full estimator re-estimated them too and,
+    # agreeing with their tracked poses, left them tracked
+    assert results[1][5] == set() and results["estimator"][5] == {"confirm"}
     with pytest.raises(ConfigError, match="confirm_frames"):
         PoseTracker(estimator, confirm_frames=-1)
+    with pytest.raises(ConfigError, match="confirm_with"):
+        PoseTracker(estimator, confirm_with="vote")
 
 
 def test_without_detections_objects_follow_their_own_masks(frames, estimator):
@@ -228,10 +239,15 @@ def test_without_detections_objects_follow_their_own_masks(frames, estimator):
                 assert obj.mode == "tracked"
                 # the own mask is the object: most of it lies on the object
                 assert (rendered.instance_mask[obj.mask] == oid).mean() > 0.9
+            # tracks of the segmenter's masks are confirmed by the full estimator on their
+            # second frame (confirm_with: auto), which agrees here: they stay tracked
+            why = obj.pose.extras["track"]["reestimate"]
+            assert (why is not None and why["reason"] == "confirm") == (f == 1), (f, why)
             rot, trans = _errors(rendered, oid, obj.pose)
             assert trans < 3.0, (f, oid, trans)
         assert set(found) == {1, 2, 3}
     assert all(len(s) == 1 for s in track_of.values())
+    assert all(tr.segmented for tr in tracker.tracks)
 
 
 def test_bad_input_and_config_raise_typed_errors(frames, estimator):
@@ -290,6 +306,8 @@ def test_predict_frames_track_writes_track_ids(frames, tmp_path, capsys):
                for o in recs[1]["objects"])  # no segmentation on frame 1
     assert recs[1]["timings_ms"]["segment"] == 0.0 and recs[2]["timings_ms"]["segment"] > 0
     assert all(o["extras"]["track"]["id"] == o["track_id"] for r in recs for o in r["objects"])
+    # the nested re-estimate record is written too (None, or why and the two scores)
+    assert all("reestimate" in o["extras"]["track"] for r in recs for o in r["objects"])
     assert "tracks 0,1,2" in capsys.readouterr().out
     assert main(["predict", "--color", "c.png", "--depth", "d.png", "--track"]) == 1
     assert "--track and --detect-every follow the objects of a sequence" in \

@@ -224,16 +224,9 @@ angle=0.0°, score=0.90)
         return replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-serializable summary (extras reduced to their scalar/list-friendly entries;
-        arrays, the reconstruction among them, are left out)."""
-        extras = {}
-        for k, v in self.extras.items():
-            if isinstance(v, (int, float, str, bool)) or v is None:
-                extras[k] = v
-            elif isinstance(v, dict) and all(
-                isinstance(x, (int, float, str, bool)) or x is None for x in v.values()
-            ):
-                extras[k] = v
+        """A JSON-serializable summary (extras reduced to their entries made of scalars and
+        dicts of them, nested or not; arrays, the reconstruction among them, are left out)."""
+        extras = {k: v for k, v in self.extras.items() if _is_plain(v)}
         return {
             "category": self.category,
             "status": self.status.value,
@@ -244,3 +237,10 @@ angle=0.0°, score=0.90)
             "size_m": self.size.tolist(),
             "extras": extras,
         }
+
+
+def _is_plain(v: Any) -> bool:
+    """Whether ``v`` is a scalar (or None) or a dict of such values, nested to any depth."""
+    if isinstance(v, dict):
+        return all(isinstance(k, str) and _is_plain(x) for k, x in v.items())
+    return v is None or isinstance(v, (int, float, str, bool))

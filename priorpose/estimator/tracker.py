@@ -117,6 +117,7 @@ TRACK_MODES = ("new", "tracked", "redetected", "untracked")
 
 _MOTIONS = ("constant_velocity", "scene", "static")
 _SIZES = ("track", "frame")
+_CONFIRMERS = ("auto", "network", "estimator")
 #: ``motion: scene``: a track's table normal enters the camera fit as a second point this far
 #: (m) above its centre (docs/tracking.md: without it two objects cannot fix the camera)
 _NORMAL_LEVER_M = 0.2
@@ -181,6 +182,18 @@ class TrackerConfig:
             one disagreement (``check_max_deg``) re-estimates it the same way: a flip the full
             estimate made in one frame (a camera turned by 180°) is not carried on, since the
             shape registration keeps whatever pose it starts from; 0: no confirmation.
+        confirm_with: who confirms: ``"network"`` (the backend alone, above),
+            ``"estimator"`` (the full estimator, backend and refiner, on every young track:
+            a fresh pose within ``check_max_deg`` of the tracked one confirms it and the
+            tracked pose stays; one further off competes as a re-estimate does), or
+            ``"auto"``: the estimator for tracks started from the tracker's own segmenter's
+            masks (``update(frame)`` without detections), the network for tracks started
+            from the caller's detections. A first estimate on a segmenter mask is wrong more
+            often, and the backend alone, run on the track's own mask (which follows the
+            possibly wrong box), tends to repeat it; the estimator's search does not. With a
+            detector's masks the backend's check suffices, and a full re-estimate brings in
+            its own single-frame errors (docs/tracking.md, measured). The estimator costs
+            one full estimate per young track and frame.
         smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
             by slerp, translation linearly); 0 returns the refined pose as it is.
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
@@ -211,6 +224,7 @@ class TrackerConfig:
     check_count: int = 2
     check_score_margin: float = 0.05
     confirm_frames: int = 1
+    confirm_with: str = "auto"
     smoothing: float = 0.0
     size: str = "track"
     scene_max_residual_m: float = 0.02
@@ -242,6 +256,9 @@ class TrackerConfig:
         if self.motion not in _MOTIONS:
             raise ConfigError(f"tracker motion {self.motion!r} is not valid. Valid: "
                               f"{list(_MOTIONS)}")
+        if self.confirm_with not in _CONFIRMERS:
+            raise ConfigError(f"tracker confirm_with {self.confirm_with!r} is not valid. "
+                              f"Valid: {list(_CONFIRMERS)}")
         if self.size not in _SIZES:
             raise ConfigError(f"tracker size {self.size!r} is not valid. Valid: {list(_SIZES)}")
         d = self.icp_distances
@@ -286,6 +303,8 @@ class Track:
             ``estimated_frame``: where it was last estimated by the full estimator.
         missed: looked for and not found this many times in a row.
         disagreements: network checks in a row that put it elsewhere (``check_every``).
+        segmented: it started from a mask of the tracker's own segmenter (not a detection
+            the caller gave).
         world_rotation: ``motion: scene``: ``(3, 3)`` its rotation in the world frame (NOCS
             to world; the world is the camera frame the scene estimate started in), or None
             while it has no world pose.
@@ -307,6 +326,7 @@ class Track:
     estimated_frame: int
     missed: int = 0
     disagreements: int = 0
+    segmented: bool = False
     world_rotation: np.ndarray | None = None
     world_centre: np.ndarray | None = None
     world_samples: int = 0
@@ -540,6 +560,7 @@ class PoseTracker:
             self._scene_hyps = {tr.id for tr in live if self._scene_hypothesis(tr)}
         hyps = {tr.id: self._hypothesis(tr) for tr in live}
 
+        segmented = dets is None  # this frame's detections, if any, are the segmenter's
         if dets is None and (not live or any(tr.missed for tr in live)
                              or self.frame_index - self._last_detect >= cfg.detect_every):
             t = time.perf_counter()
@@ -584,14 +605,21 @@ class PoseTracker:
             check = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
             young = [0 < self.frame_index - j.track.estimated_frame <= cfg.confirm_frames
                      for j in tracked]
-            disagree = (self._disagrees(batch, items, refined, None if check else young)
-                        if check or any(young) else [False] * len(tracked))
-            for job, pose, centre, off, confirm in zip(tracked, refined, centres, disagree,
-                                                       young):
+            by_est = [y and self._confirm_by_estimator(j.track) for y, j in zip(young, tracked)]
+            by_net = [y and not e for y, e in zip(young, by_est)]
+            disagree = (self._disagrees(batch, items, refined, None if check else by_net)
+                        if check or any(by_net) else [False] * len(tracked))
+            for job, pose, centre, off, confirm, full in zip(tracked, refined, centres,
+                                                             disagree, young, by_est):
                 fit, ref = _fit_score(pose), job.track.reference_score
                 if check:
                     job.track.disagreements = job.track.disagreements + 1 if off else 0
-                if (confirm and off) or (check and job.track.disagreements >= cfg.check_count):
+                if full:
+                    # the full estimator looks again; resolved below (kept where it agrees)
+                    redetect.append((job, pose if pose.ok else None, cfg.check_score_margin,
+                                     "confirm"))
+                elif (confirm and off) or (
+                        check and job.track.disagreements >= cfg.check_count):
                     # a fresh full estimate the network does not confirm, or a tracked pose it
                     # keeps turning elsewhere: a fresh estimate competes with it
                     job.track.disagreements = 0
@@ -613,7 +641,14 @@ class PoseTracker:
                 a = _fit_score(pose) if pose.ok else None
                 b = None if tracked_pose is None else _fit_score(tracked_pose)
                 if tracked_pose is not None:  # the better of the two on this observation
-                    if b is not None and (a is None or b > a + margin):
+                    keep = b is not None and (a is None or b > a + margin)
+                    if not keep and reason == "confirm" and self._confirm_by_estimator(
+                            job.track):
+                        # a fresh full estimate near the tracked pose confirms it
+                        keep = a is None or pose_error(
+                            pose, tracked_pose, is_y_symmetric(job.track.category)
+                        ).rotation_deg <= cfg.check_max_deg
+                    if keep:
                         pose, mode = tracked_pose, "tracked"
                 if pose.ok:
                     results.append(self._accept(job, pose, mode, frame, hyps, None,
@@ -627,6 +662,7 @@ class PoseTracker:
             for k, pose in zip(new, poses):
                 if pose.ok:
                     tr = self._start(pose, dets[k].mask, frame)
+                    tr.segmented = segmented
                     results.append(self._output(tr, pose, dets[k].mask, k, dets[k].score,
                                                 "new"))
                 else:
@@ -643,6 +679,11 @@ class PoseTracker:
 
     # -- steps ------------------------------------------------------------------------------
 
+
+    def _confirm_by_estimator(self, tr: Track) -> bool:
+        """Whether the full estimator (not the backend alone) confirms ``tr`` when young."""
+        return self.config.confirm_with == "estimator" or (
+            self.config.confirm_with == "auto" and tr.segmented)
 
     def _check(self, frame: Any, detections: Sequence[Detection] | None
                ) -> list[Detection] | None:
