@@ -90,7 +90,7 @@ def test_track_ids_are_stable_and_poses_follow_the_ground_truth(frames, estimato
     assert all(m in ("tracked", "redetected") for m in modes)
     assert modes.count("tracked") >= 0.8 * len(modes)
     assert set(tracker.timings_ms) == {"segment", "track", "estimate", "total"}
-    # tracks of the caller's detections: the network alone confirms them (confirm_with: auto)
+    # tracks of the caller's detections (confirm_with: auto would confirm them by the network)
     assert not any(tr.segmented for tr in tracker.tracks)
 
 
@@ -221,7 +221,7 @@ def test_a_fresh_estimate_the_network_does_not_confirm_is_estimated_again(frames
 
 
 def test_without_detections_objects_follow_their_own_masks(frames, estimator):
-    tracker = PoseTracker(estimator, detect_every=3)
+    tracker = PoseTracker(estimator, detect_every=3, confirm_with="auto")
     track_of: dict[int, set[int]] = {}
     for f, rendered in enumerate(frames):
         out = tracker.update(rendered.frame)

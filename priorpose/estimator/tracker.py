@@ -193,7 +193,9 @@ class TrackerConfig:
             possibly wrong box), tends to repeat it; the estimator's search does not. With a
             detector's masks the backend's check suffices, and a full re-estimate brings in
             its own single-frame errors (docs/tracking.md, measured). The estimator costs
-            one full estimate per young track and frame.
+            one full estimate per young track and frame: on the test benchmark with the
+            segmenter, ``auto`` is more accurate (8.31° against 9.07°) but 1.85x faster than
+            independent predictions against ``network``'s 2.06x, hence not the default.
         smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
             by slerp, translation linearly); 0 returns the refined pose as it is.
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
@@ -224,7 +226,7 @@ class TrackerConfig:
     check_count: int = 2
     check_score_margin: float = 0.05
     confirm_frames: int = 1
-    confirm_with: str = "auto"
+    confirm_with: str = "network"
     smoothing: float = 0.0
     size: str = "track"
     scene_max_residual_m: float = 0.02
