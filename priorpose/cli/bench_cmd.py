@@ -97,21 +97,9 @@ def _run_ablation(args: argparse.Namespace) -> int:
 
 def _tracker_overrides(pairs: list[str]) -> dict[str, Any]:
     """``KEY=VALUE`` tracker settings, values read as YAML (``detect_every=3``)."""
-    import yaml
+    from priorpose.core.yaml_values import parse_assignment
 
-    from priorpose.core.yaml_values import parse_value
-    from priorpose.errors import ConfigError
-
-    out: dict[str, Any] = {}
-    for kv in pairs:
-        key, sep, value = kv.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--track-set takes KEY=VALUE, got {kv!r}")
-        try:
-            out[key.strip()] = parse_value(value)
-        except yaml.YAMLError as e:
-            raise ConfigError(f"--track-set {kv!r}: value is not valid YAML ({e})") from None
-    return out
+    return dict(parse_assignment(kv, "--track-set", "KEY=VALUE") for kv in pairs)
 
 
 def _run_tracking(args: argparse.Namespace) -> int:

@@ -80,20 +80,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     """``["key=value", ...]`` -> ``{key: yaml value}`` for estimator config keys (a dotted
     key, ``refine.workers``, sets one parameter of a section: :func:`load_config`)."""
-    import yaml
+    from priorpose.core.yaml_values import parse_assignment
 
-    from priorpose.core.yaml_values import parse_value
-
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"--set {item!r} must look like key=value")
-        try:
-            out[key.strip()] = parse_value(raw)
-        except yaml.YAMLError as e:
-            raise ConfigError(f"--set {item!r}: value is not valid YAML ({e})") from None
-    return out
+    return dict(parse_assignment(item, "--set") for item in items)
 
 
 def run(args: argparse.Namespace) -> int:

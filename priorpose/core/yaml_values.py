@@ -9,6 +9,8 @@ reads an exponent without a dot as a float (as YAML 1.2 and JSON do).
 {'lr': 0.0003, 'steps': 10, 'name': '1e'}
 >>> parse_value("-1e9"), parse_value("[0.08, 2e-2]"), parse_value("")
 (-1000000000.0, [0.08, 0.02], '')
+>>> parse_assignment("refine.workers=2", "--set")
+('refine.workers', 2)
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ["load_yaml", "parse_value"]
+__all__ = ["load_yaml", "parse_value", "parse_assignment"]
 
 
 class _Loader(yaml.SafeLoader):
@@ -39,3 +41,18 @@ def load_yaml(text: str) -> Any:
 def parse_value(raw: str) -> Any:
     """One ``--set KEY=VALUE`` value: YAML (``false``, ``[a, b]``, ``3e-4``); empty -> ``''``."""
     return load_yaml(raw) if raw.strip() else ""
+
+
+def parse_assignment(item: str, flag: str, form: str = "key=value") -> tuple[str, Any]:
+    """One ``KEY=VALUE`` override -> ``(key, value)`` (key stripped, value by
+    :func:`parse_value`); raises ``ConfigError`` naming ``flag`` for a missing ``=``, an empty
+    key or a value that is not YAML (``form``: how the message spells a valid item)."""
+    from priorpose.errors import ConfigError
+
+    key, sep, raw = item.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"{flag} {item!r} must look like {form}")
+    try:
+        return key.strip(), parse_value(raw)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{flag} {item!r}: value is not valid YAML ({e})") from None

@@ -29,7 +29,7 @@ from typing import Any
 import yaml
 
 from priorpose.checks import dataclass_from_dict
-from priorpose.core.yaml_values import load_yaml, parse_value
+from priorpose.core.yaml_values import load_yaml, parse_assignment
 from priorpose.errors import ConfigError, UnknownNameError
 
 __all__ = [
@@ -279,16 +279,10 @@ def apply_overrides(d: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     """
     out = copy.deepcopy(d)
     for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"override {item!r} must look like key.sub=value")
-        key, raw = item.split("=", 1)
-        parts = [p for p in key.strip().split(".") if p]
+        key, value = parse_assignment(item, "override", "key.sub=value")
+        parts = [p for p in key.split(".") if p]
         if not parts:
             raise ConfigError(f"override {item!r} has an empty key")
-        try:
-            value = parse_value(raw)
-        except yaml.YAMLError as e:
-            raise ConfigError(f"override {item!r}: value is not valid YAML ({e})") from None
         node = out
         for p in parts[:-1]:
             nxt = node.setdefault(p, {})
