@@ -107,6 +107,18 @@ def test_pose_convention_and_helpers():
     np.testing.assert_allclose(c[7], [-0.2, 0.15, 1.0], atol=1e-12)
     with pytest.raises(InvalidInputError, match="rotation"):
         ObjectPose("mug", np.diag([1.0, 1, -1]), np.zeros(3), np.ones(3))
+    # the rule: np.allclose(R^T R, I, atol=1e-4) and det R > 0, finite, size >= 0
+    ObjectPose("mug", np.diag([1.0 + 4e-5, 1, 1]), np.zeros(3), np.ones(3))  # 8e-5: within
+    with pytest.raises(InvalidInputError, match="proper rotation"):
+        ObjectPose("mug", np.diag([1.0 + 1e-4, 1, 1]), np.zeros(3), np.ones(3))  # 2e-4: not
+    shear = np.eye(3)
+    shear[0, 1] = 2e-4  # off the diagonal: R^T R - I is 2e-4
+    with pytest.raises(InvalidInputError, match="proper rotation"):
+        ObjectPose("mug", shear, np.zeros(3), np.ones(3))
+    with pytest.raises(InvalidInputError, match="finite"):
+        ObjectPose("mug", np.eye(3), [0.0, np.nan, 1.0], np.ones(3))
+    with pytest.raises(InvalidInputError, match="non-negative"):
+        ObjectPose("mug", np.eye(3), np.zeros(3), [0.1, -0.1, 0.1])
     f = ObjectPose.failure("mug", PoseStatus.TOO_FEW_POINTS, "3 points")
     assert not f.ok and f.to_dict()["status"] == "too_few_points"
 

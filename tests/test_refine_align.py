@@ -242,6 +242,34 @@ def test_upright_registration_turns_about_up_only_and_recovers_yaw_and_position(
         AlignConfig(registration="sideways")
 
 
+def test_moving_nearest_answers_exactly_as_the_kd_tree():
+    """The registration's nearest-shape-point queries from a few candidates per point
+    (``_MovingNearest``) give the tree's own answer (index, distance, "none within the bound")
+    for every point of a cloud that moves as an ICP moves it: small steps, a large jump now
+    and then, the bound shrinking from coarse to fine, points far from the shape."""
+    from scipy.spatial import cKDTree
+
+    from priorpose.refine.shape_fit import _MovingNearest
+
+    rng = np.random.default_rng(0)
+    shape, _ = centred_on_box(PRIORS["mug"].points)
+    x = np.concatenate([shape[rng.choice(len(shape), 400)] + rng.normal(0, 0.03, (400, 3)),
+                        rng.uniform(-1, 1, (100, 3))])  # near the surface, and far from it
+    tree = cKDTree(shape)
+    nearest = _MovingNearest(tree, shape)
+    asked = 0
+    for step in range(120):
+        bound = (0.15, 0.08, 0.04, 0.02)[step // 30]
+        jump = 0.05 if step % 29 == 0 else 0.002
+        x = x + rng.normal(0, jump, x.shape)
+        d0, j0 = tree.query(x, distance_upper_bound=bound)
+        d1, j1 = nearest.query(x, bound)
+        assert np.array_equal(j0, j1) and np.array_equal(np.isinf(d0), np.isinf(d1))
+        assert np.allclose(d0[np.isfinite(d0)], d1[np.isfinite(d1)], rtol=1e-12, atol=0)
+        asked += int(np.isfinite(d0).sum())
+    assert asked > 10000  # most points had a neighbour within the bound
+
+
 def test_starts_that_reach_one_basin_share_its_fine_registration():
     """``hybrid``: three yaw starts 0.2 deg apart end their coarse stage together, so the 4-DOF
     stage runs once and all three are that one result (as a single start from the middle)."""

@@ -220,6 +220,65 @@ def test_a_fresh_estimate_the_network_does_not_confirm_is_estimated_again(frames
         PoseTracker(estimator, confirm_with="vote")
 
 
+def test_a_disagreeing_confirmation_is_settled_by_the_next_estimate(frames, estimator):
+    """``vote_frames``: a confirming full estimate that disagrees with the tracked pose leaves
+    the loser of the shape score as the track's alternative, and the next frame's full
+    estimate settles it: agreeing with the tracked pose it ends the vote (tracked, reason
+    ``confirm``); a track whose alternative is the right pose while its tracked pose is
+    flipped is estimated again (not young, no score trigger) and the fresh estimate, agreeing
+    with the alternative, replaces the flip. Without votes the flip is carried on."""
+    def flipped(tracker):
+        camera = next(tr for tr in tracker.tracks if tr.category == "camera")
+        right = camera.pose
+        flip = Rotation.from_rotvec(right.rotation[:, 1] * np.pi).as_matrix()
+        camera.pose = right.replace(rotation=flip @ right.rotation)
+        if camera.world_rotation is not None:
+            camera.world_rotation = tracker.scene["camera"][:3, :3].T @ camera.pose.rotation
+        return camera, right
+
+    # (1) the flip on a young track: the fresh estimate wins on frame 1, the flip is kept as
+    # the alternative, and frame 2's estimate agrees with the tracked (right) pose
+    tracker = PoseTracker(estimator, vote_frames=1, vote="all", min_score=-1e9,
+                          max_score_drop=1e9)
+    tracker.update(frames[0].frame, _gt_dets(frames[0])[0])
+    camera, _ = flipped(tracker)
+    dets, oids = _gt_dets(frames[1])
+    obj = next(o for o in tracker.update(frames[1].frame, dets) if o.track_id == camera.id)
+    assert obj.mode == "redetected" and _errors(frames[1], oids[obj.detection], obj.pose)[0] < 8
+    assert camera.alternative is not None and camera.votes == 1
+    R_alt = obj.pose.rotation @ camera.alternative[0]  # the flip, carried with the track
+    assert geodesic_angle_deg(R_alt, obj.pose.rotation) > 170.0
+    dets, oids = _gt_dets(frames[2])
+    obj = next(o for o in tracker.update(frames[2].frame, dets) if o.track_id == camera.id)
+    assert obj.mode == "tracked" and obj.pose.extras["track"]["reestimate"]["reason"] == "confirm"
+    assert camera.alternative is None and camera.votes == 0
+    assert _errors(frames[2], oids[obj.detection], obj.pose)[0] < 8
+
+    # (2) a flipped tracked pose whose alternative is right, on a track that is not young
+    results = {}
+    for votes in (0, 1):
+        tracker = PoseTracker(estimator, vote_frames=votes, vote="all", min_score=-1e9,
+                              max_score_drop=1e9)
+        for f in (0, 1):
+            tracker.update(frames[f].frame, _gt_dets(frames[f])[0])
+        camera, right = flipped(tracker)
+        if votes:
+            R = camera.pose.rotation
+            camera.alternative = (R.T @ right.rotation, np.zeros(3))
+            camera.votes = 1
+        dets, oids = _gt_dets(frames[2])
+        obj = next(o for o in tracker.update(frames[2].frame, dets) if o.track_id == camera.id)
+        results[votes] = (obj.mode, _errors(frames[2], oids[obj.detection], obj.pose)[0],
+                          camera.alternative)
+    assert results[0][0] == "tracked" and results[0][1] > 170.0  # the flip stays
+    mode, rot, alternative = results[1]
+    assert mode == "redetected" and rot < 8.0 and alternative is None
+    with pytest.raises(ConfigError, match="vote_frames"):
+        PoseTracker(estimator, vote_frames=-1)
+    with pytest.raises(ConfigError, match="vote"):
+        PoseTracker(estimator, vote="sometimes")
+
+
 def test_without_detections_objects_follow_their_own_masks(frames, estimator):
     tracker = PoseTracker(estimator, detect_every=3, confirm_with="auto")
     track_of: dict[int, set[int]] = {}
@@ -248,6 +307,39 @@ def test_without_detections_objects_follow_their_own_masks(frames, estimator):
         assert set(found) == {1, 2, 3}
     assert all(len(s) == 1 for s in track_of.values())
     assert all(tr.segmented for tr in tracker.tracks)
+
+
+def test_reclassify_relabels_a_track_the_classifier_now_labels_better(frames, estimator):
+    """``reclassify``: tracks of the segmenter's masks remember the classifier's score of
+    their label; on the next segmentation a track whose label was wrong with a low score
+    (set here: the bowl labelled a mug at 0.05) is labelled again, re-estimated as what the
+    classifier now says (reason ``category``) and right; one whose wrong label had a score
+    no later label beats (the camera labelled a mug at 1.01) keeps it, as every track does
+    without ``reclassify``."""
+    results = {}
+    for reclassify in (False, True):
+        tracker = PoseTracker(estimator, detect_every=1, reclassify=reclassify)
+        out = tracker.update(frames[0].frame)
+        by_oid = {_owner(frames[0], o.mask): tr for o in out for tr in tracker.tracks
+                  if tr.id == o.track_id}
+        assert all(0 < tr.category_score <= 1 for tr in tracker.tracks)
+        bowl, camera = by_oid[3], by_oid[2]
+        assert (bowl.category, camera.category) == ("bowl", "camera")
+        bowl.category, bowl.category_score = "mug", 0.05
+        camera.category, camera.category_score = "mug", 1.01
+        out = tracker.update(frames[1].frame)
+        got = {tr.id: (o.mode, o.pose.category, o.pose.extras["track"]["reestimate"],
+                       _errors(frames[1], _owner(frames[1], o.mask), o.pose))
+               for o in out for tr in tracker.tracks if tr.id == o.track_id}
+        results[reclassify] = (got[bowl.id], got[camera.id], bowl.category)
+    (_, cat, _, _), (_, cam_cat, _, _), bowl_cat = results[False]
+    assert cat == "mug" and cam_cat == "mug" and bowl_cat == "mug"  # labels stay as set
+    (mode, cat, why, (rot, trans)), (_, cam_cat, _, _), bowl_cat = results[True]
+    assert mode == "redetected" and why["reason"] == "category" and cat == bowl_cat == "bowl"
+    assert rot < 8.0 and trans < 2.0
+    assert cam_cat == "mug"
+    with pytest.raises(ConfigError, match="reclassify"):
+        PoseTracker(estimator, reclassify="yes")
 
 
 def test_bad_input_and_config_raise_typed_errors(frames, estimator):

@@ -119,11 +119,21 @@ angle=0.0°, score=0.90)
         if self.status is not PoseStatus.OK:
             return None
         R, t, s = self.rotation, self.translation, self.size
-        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)) and np.all(np.isfinite(s))):
+        if not (np.isfinite(R).all() and np.isfinite(t).all() and np.isfinite(s).all()):
             return "an ok pose must have finite rotation, translation, size"
-        if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+        # on Python floats: numpy's per-call cost on 3x3 arrays is most of a tracked frame's
+        # validation (the tolerance is np.allclose(R^T R, I, atol=1e-4)'s: atol + 1e-5 |I|)
+        (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+        cols = ((a, d, g), (b, e, h), (c, f, i))
+        for p in range(3):
+            for q in range(p, 3):
+                dot = cols[p][0] * cols[q][0] + cols[p][1] * cols[q][1] + cols[p][2] * cols[q][2]
+                eye = 1.0 if p == q else 0.0
+                if not abs(dot - eye) <= 1e-4 + 1e-5 * eye:
+                    return "rotation must be a proper rotation matrix (R^T R = I, det 1)"
+        if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:
             return "rotation must be a proper rotation matrix (R^T R = I, det 1)"
-        if np.any(s < 0):
+        if (s < 0).any():
             return f"size must be non-negative, got {s}"
         return None
 

@@ -233,7 +233,7 @@ class PoseEstimator:
             observations[i] = obs
 
         failed: dict[int, ObjectPose] = {}
-        detections = self._classify(frame, detections, observations, failed)
+        detections, _ = self._classify(frame, detections, observations, failed)
 
         todo: list[int] = []
         for i in sorted(observations):
@@ -263,11 +263,13 @@ class PoseEstimator:
 
     def _classify(self, frame: RGBDFrame, detections: list[Detection],
                   observations: dict[int, ObjectObservation],
-                  failed: dict[int, ObjectPose]) -> list[Detection]:
-        """Categories for the detections without one; a classifier failure goes to ``failed``."""
+                  failed: dict[int, ObjectPose]) -> tuple[list[Detection], dict[int, float]]:
+        """Categories for the detections without one (their scores times the classifier's)
+        and ``{index: the classifier's score}`` of those; a classifier failure goes to
+        ``failed``."""
         unlabeled = [i for i in sorted(observations) if detections[i].category is None]
         if not unlabeled:
-            return detections
+            return detections, {}
         if self.classifier is None:
             raise ConfigError(
                 f"{len(unlabeled)} detection(s) have no category and the config has no "
@@ -283,19 +285,35 @@ class PoseEstimator:
             labels = list(self.classifier.classify(batch))
             if len(labels) != len(unlabeled):
                 raise RuntimeError(f"returned {len(labels)} labels for {len(unlabeled)} objects")
-            out = list(detections)
+            out, scores = list(detections), {}
             for i, (cat, score) in zip(unlabeled, labels):
                 if not isinstance(cat, str) or not np.isfinite(float(score)):
                     raise RuntimeError(f"returned the label {(cat, score)!r}")
                 out[i] = detections[i].with_category(cat, detections[i].score * float(score))
+                scores[i] = float(score)
         except Exception as e:
             # the unlabeled objects cannot be estimated; the labeled ones are unaffected
             why = f"classifier {type(self.classifier).__name__} failed: {type(e).__name__}: {e}"
             for i in unlabeled:
                 failed[i] = ObjectPose.failure(None, PoseStatus.BACKEND_FAILED, why,
                                                detections[i].score)
-            return detections
-        return out
+            return detections, {}
+        return out, scores
+
+    def classify(self, frame: RGBDFrame, detections: Sequence[Detection]
+                 ) -> list[tuple[Detection, float | None]]:
+        """The detections as :meth:`predict` labels them: ``(detection, classifier score)``
+        per detection, in order; a detection with a category, one with too few depth points
+        or a classifier failure is returned as it is with score None.
+
+        Raises:
+            ConfigError: a detection has no category and the estimator has no classifier.
+        """
+        dets = list(detections)
+        observations = {i: o for i, d in enumerate(dets) if d.category is None
+                        and (o := self.observe(frame, d)) is not None}
+        labeled, scores = self._classify(frame, dets, observations, {})
+        return [(d, scores.get(i)) for i, d in enumerate(labeled)]
 
     def _run_backend(self, batch: ObservationBatch) -> list[ObjectPose]:
         poses = list(self.backend.estimate(batch))

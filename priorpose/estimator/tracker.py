@@ -37,10 +37,15 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
    ``min_score`` or more than ``max_score_drop`` below the track's running mean, and a track
    found again after it was missed, are estimated by the full estimator (backend and refiner)
    on their mask. For the first kind the tracked pose competes: the higher shape score on the
-   same observation (same points, same plane search) wins.
+   same observation (same points, same plane search) wins. A track of the tracker's own
+   segmenter (``vote``) whose competing fresh estimate disagrees with it starts a vote: the
+   loser is kept as its alternative and the next frame's full estimate decides between the
+   two (``vote_frames``).
 5. **New objects**: detections no track takes are estimated by the full estimator (with its
    classifier where they have no category) and start new tracks; a detection whose pose is
-   not ``ok`` starts none and is returned with ``track_id`` None.
+   not ``ok`` starts none and is returned with ``track_id`` None. A track labelled by the
+   classifier is labelled again on segmenter frames and on its ``confirm_frames``, and
+   re-estimated as another category the classifier now scores higher (``reclassify``).
 6. **Lost tracks**: a track that is looked for (on a frame with detections, or by its own
    mask) and not found is missed; after ``max_missed`` misses in a row it is dropped. Track
    ids count up from 0 and are never reused.
@@ -89,7 +94,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from priorpose.backends.base import ObservationBatch
 from priorpose.checks import check_known_keys
 from priorpose.core.detection import Detection
-from priorpose.core.frame import RGBDFrame
+from priorpose.core.frame import RGBDFrame, mask_window
 from priorpose.core.pose import ObjectPose, PoseStatus
 from priorpose.core.pose_error import pose_error
 from priorpose.core.reconstruction import Reconstruction
@@ -118,6 +123,7 @@ TRACK_MODES = ("new", "tracked", "redetected", "untracked")
 _MOTIONS = ("constant_velocity", "scene", "static")
 _SIZES = ("track", "frame")
 _CONFIRMERS = ("auto", "network", "estimator")
+_VOTERS = ("auto", "all", "none")
 #: ``motion: scene``: a track's table normal enters the camera fit as a second point this far
 #: (m) above its centre (docs/tracking.md: without it two objects cannot fix the camera)
 _NORMAL_LEVER_M = 0.2
@@ -196,6 +202,27 @@ class TrackerConfig:
             one full estimate per young track and frame: on the test benchmark with the
             segmenter, ``auto`` is more accurate (8.31° against 9.07°) but 1.85x faster than
             independent predictions against ``network``'s 2.06x, hence not the default.
+        vote_frames: a full estimate that competes with the tracked pose (a confirmation,
+            a check, a score drop) and disagrees with it by more than ``check_max_deg`` does
+            not settle it on the shape score alone: the better-scoring of the two is returned
+            and the other kept as the track's alternative (it moves with the track), and on
+            each of the next ``vote_frames`` frames the full estimator estimates the object
+            again: the pose that estimate agrees with wins (two estimates out of three); the
+            alternative is dropped when it agrees with neither after ``vote_frames`` frames.
+            0: the shape score decides at once (docs/tracking.md, session 14, measured).
+        vote: which tracks vote: ``"auto"`` (those started from the tracker's own
+            segmenter's masks, ``update(frame)`` without detections: a re-estimate on such a
+            mask is right more often than the tracked pose that scores higher; with a
+            detector's masks the tracked pose is, and a vote brings in the fresh estimate's
+            single-frame errors), ``"all"`` or ``"none"``.
+        reclassify: the estimator's classifier labels the masks of the tracks it labelled
+            again, on the frames the tracker's own segmenter runs and on a track's
+            ``confirm_frames``; one it labels as another category with a higher score than
+            the label the track has (the highest the classifier gave it) is re-estimated as
+            that category (an object split by the first segmentation, or seen badly, gets a
+            wrong label that independent predictions, labelled anew each frame, do not keep;
+            docs/tracking.md, session 14). Tracks of the caller's detections keep their
+            categories.
         smoothing: weight of the hypothesis in the returned pose of a tracked object (rotation
             by slerp, translation linearly); 0 returns the refined pose as it is.
         size: ``"track"``: a tracked object's size is the mean of its sizes since its last
@@ -227,6 +254,9 @@ class TrackerConfig:
     check_score_margin: float = 0.05
     confirm_frames: int = 1
     confirm_with: str = "network"
+    vote_frames: int = 1
+    vote: str = "auto"
+    reclassify: bool = True
     smoothing: float = 0.0
     size: str = "track"
     scene_max_residual_m: float = 0.02
@@ -251,7 +281,7 @@ class TrackerConfig:
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
                 raise ConfigError(f"tracker {key} must be in [0, 1), got {v!r}")
-        for key in ("check_every", "confirm_frames"):
+        for key in ("check_every", "confirm_frames", "vote_frames"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ConfigError(f"tracker {key} must be an integer >= 0, got {v!r}")
@@ -261,6 +291,9 @@ class TrackerConfig:
         if self.confirm_with not in _CONFIRMERS:
             raise ConfigError(f"tracker confirm_with {self.confirm_with!r} is not valid. "
                               f"Valid: {list(_CONFIRMERS)}")
+        if self.vote not in _VOTERS:
+            raise ConfigError(f"tracker vote {self.vote!r} is not valid. Valid: "
+                              f"{list(_VOTERS)}")
         if self.size not in _SIZES:
             raise ConfigError(f"tracker size {self.size!r} is not valid. Valid: {list(_SIZES)}")
         d = self.icp_distances
@@ -269,6 +302,9 @@ class TrackerConfig:
             raise ConfigError(f"tracker icp_distances must be a list of positive distances, "
                               f"got {d!r}")
         object.__setattr__(self, "icp_distances", tuple(float(x) for x in d))
+        if not isinstance(self.reclassify, (bool, np.bool_)):
+            raise ConfigError(f"tracker reclassify must be true or false, got "
+                              f"{self.reclassify!r}")
         if not isinstance(self.measure_height, (bool, np.bool_)):
             raise ConfigError(f"tracker measure_height must be true or false, got "
                               f"{self.measure_height!r}")
@@ -290,7 +326,7 @@ class Track:
 
     Attributes:
         id: the track id (0, 1, ... in order of creation; never reused).
-        category: the category, fixed when the track starts.
+        category: the category, set when the track starts (and by ``reclassify``).
         pose: the last pose (camera frame of the frame it was last found in).
         previous: the pose of the frame before that, when the track was tracked there too
             (the constant-velocity model's motion is between the two); else None.
@@ -307,6 +343,12 @@ class Track:
         disagreements: network checks in a row that put it elsewhere (``check_every``).
         segmented: it started from a mask of the tracker's own segmenter (not a detection
             the caller gave).
+        alternative: ``vote_frames``: ``(R_rel (3, 3), t_rel (3,))`` the pose a confirming
+            estimate disagreed on, in the frame of ``pose`` (``R = R_pose R_rel``, ``t =
+            t_pose + R_pose t_rel``), while the vote goes on; else None.
+        votes: frames the vote has gone on.
+        category_score: the highest score the estimator's classifier gave ``category`` for
+            this track (``reclassify``); None for a category the caller gave.
         world_rotation: ``motion: scene``: ``(3, 3)`` its rotation in the world frame (NOCS
             to world; the world is the camera frame the scene estimate started in), or None
             while it has no world pose.
@@ -329,6 +371,9 @@ class Track:
     missed: int = 0
     disagreements: int = 0
     segmented: bool = False
+    alternative: tuple[np.ndarray, np.ndarray] | None = None
+    votes: int = 0
+    category_score: float | None = None
     world_rotation: np.ndarray | None = None
     world_centre: np.ndarray | None = None
     world_samples: int = 0
@@ -388,9 +433,11 @@ def _box_and_centre(frame: RGBDFrame, mask: np.ndarray, max_pixels: int = 2000
                     ) -> tuple[np.ndarray, np.ndarray | None]:
     """``(4,)`` the mask's inclusive box and ``(3,)`` the median of its valid depth points
     (camera, m; None without any)."""
-    ys, xs = np.nonzero(mask)
-    if ys.size == 0:
+    window = mask_window(mask)
+    if window is None:
         return np.zeros(4), None
+    ys, xs = np.nonzero(mask[window])  # the full mask's nonzero, in the same order
+    ys, xs = ys + window[0].start, xs + window[1].start
     box = np.array([xs.min(), ys.min(), xs.max(), ys.max()], dtype=np.float64)
     d = frame.depth[ys, xs]
     ok = np.isfinite(d) & (d > 0)
@@ -589,6 +636,8 @@ class PoseTracker:
                     jobs.append(_Job(tr, mask, None, 1.0, plane, centre))
                 else:
                     tr.missed += 1
+        relabeled = self._reclassify(frame, jobs, dets is not None) if segmented \
+            and cfg.reclassify else set()
         for job in jobs:  # the hypothesis moves as the observed points moved
             tr = job.track
             if job.centre is not None and tr.last_frame == self.frame_index - 1:
@@ -597,17 +646,23 @@ class PoseTracker:
                 hyps[tr.id] = hyp.replace(translation=hyp.translation + shift)
 
         results: list[TrackedObject] = []
-        tracked = [j for j in jobs if j.track.last_frame == self.frame_index - 1]
+        tracked = [j for j in jobs if j.track.last_frame == self.frame_index - 1
+                   and j.track.id not in relabeled]
         # (job, its tracked pose where its score dropped or the network disagreed, None where
-        # it was lost; how much higher the tracked pose must score to be kept; why)
+        # it was lost or has a new category; how much higher the tracked pose must score to
+        # be kept; why)
         redetect: list[tuple[_Job, ObjectPose | None, float, str]] = [
-            (j, None, 0.0, "lost") for j in jobs if j.track.last_frame != self.frame_index - 1]
+            (j, None, 0.0, "category" if j.track.id in relabeled else "lost") for j in jobs
+            if j.track.last_frame != self.frame_index - 1 or j.track.id in relabeled]
         if tracked:
             refined, centres, batch, items = self._refine_tracked(frame, tracked, hyps)
             check = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
             young = [0 < self.frame_index - j.track.estimated_frame <= cfg.confirm_frames
                      for j in tracked]
-            by_est = [y and self._confirm_by_estimator(j.track) for y, j in zip(young, tracked)]
+            voting = [j.track.alternative is not None for j in tracked]
+            by_est = [v or (y and self._confirm_by_estimator(j.track))
+                      for v, y, j in zip(voting, young, tracked)]
+            young = [y or v for y, v in zip(young, voting)]
             by_net = [y and not e for y, e in zip(young, by_est)]
             disagree = (self._disagrees(batch, items, refined, None if check else by_net)
                         if check or any(by_net) else [False] * len(tracked))
@@ -642,29 +697,32 @@ class PoseTracker:
                 mode = "redetected"
                 a = _fit_score(pose) if pose.ok else None
                 b = None if tracked_pose is None else _fit_score(tracked_pose)
+                loser = None
                 if tracked_pose is not None:  # the better of the two on this observation
                     keep = b is not None and (a is None or b > a + margin)
-                    if not keep and reason == "confirm" and self._confirm_by_estimator(
-                            job.track):
-                        # a fresh full estimate near the tracked pose confirms it
-                        keep = a is None or pose_error(
-                            pose, tracked_pose, is_y_symmetric(job.track.category)
-                        ).rotation_deg <= cfg.check_max_deg
+                    if self._votes(job.track) or (reason == "confirm"
+                                                  and self._confirm_by_estimator(job.track)):
+                        keep, loser = self._vote(job.track, pose if pose.ok else None,
+                                                 tracked_pose, keep, reason)
                     if keep:
                         pose, mode = tracked_pose, "tracked"
                 if pose.ok:
                     results.append(self._accept(job, pose, mode, frame, hyps, None,
                                                 {"reason": reason, "fresh_score": a,
                                                  "tracked_score": b}))
+                    self._keep_alternative(job.track, loser)
                 else:
                     job.track.missed += 1
         if new:
             assert dets is not None
-            poses = self.estimator.predict(frame, [dets[k] for k in new])
-            for k, pose in zip(new, poses):
+            labeled = self.estimator.classify(frame, [dets[k] for k in new]) if any(
+                dets[k].category is None for k in new) else [(dets[k], None) for k in new]
+            poses = self.estimator.predict(frame, [d for d, _ in labeled])
+            for k, pose, (_, label_score) in zip(new, poses, labeled):
                 if pose.ok:
                     tr = self._start(pose, dets[k].mask, frame)
                     tr.segmented = segmented
+                    tr.category_score = label_score
                     results.append(self._output(tr, pose, dets[k].mask, k, dets[k].score,
                                                 "new"))
                 else:
@@ -681,6 +739,73 @@ class PoseTracker:
 
     # -- steps ------------------------------------------------------------------------------
 
+
+    def _reclassify(self, frame: RGBDFrame, jobs: list[_Job], detected: bool) -> set[int]:
+        """``reclassify``: label again the masks of the tracks the classifier labelled (all on a
+        frame the segmenter ran, ``detected``; else those in their ``confirm_frames``); the
+        ids of those it now labels as another category with a higher score (their category
+        and score changed here), the others' highest score kept."""
+        todo = [j for j in jobs if j.track.category_score is not None and (
+            detected or (j.track.last_frame == self.frame_index - 1
+                         and 0 < self.frame_index - j.track.estimated_frame
+                         <= self.config.confirm_frames))]
+        if not todo or self.estimator.classifier is None:
+            return set()
+        out = set()
+        labels = self.estimator.classify(frame, [Detection(j.mask) for j in todo])
+        for job, (det, score) in zip(todo, labels):
+            tr = job.track
+            if score is None or det.category is None:
+                continue
+            assert tr.category_score is not None
+            if det.category == tr.category:
+                tr.category_score = max(tr.category_score, score)
+            elif score > tr.category_score and det.category in self.estimator.priors:
+                tr.category, tr.category_score = det.category, score
+                tr.alternative, tr.votes, tr.reconstruction = None, 0, None
+                out.add(tr.id)
+        return out
+
+    def _vote(self, tr: Track, fresh: ObjectPose | None, tracked: ObjectPose, keep: bool,
+              reason: str) -> tuple[bool, ObjectPose | None]:
+        """A full estimate ``fresh`` that competes with the tracked pose: ``(keep the tracked
+        pose, the pose to keep as the alternative or None)``. ``keep`` is the shape score's
+        verdict, which stands where the two agree (a confirmation then keeps the tracked
+        pose) and where the vote is off or over."""
+        cfg = self.config
+        sym = is_y_symmetric(tr.category)
+        if fresh is None or pose_error(fresh, tracked, sym).rotation_deg <= cfg.check_max_deg:
+            return keep or reason == "confirm", None  # no disagreement to vote on
+        alt = self._alternative_pose(tr, tracked)
+        if alt is not None and pose_error(fresh, alt, sym).rotation_deg <= cfg.check_max_deg:
+            return False, None  # the alternative had it right: two estimates agree
+        if not self._votes(tr) or tr.votes >= cfg.vote_frames:
+            return keep, None
+        return keep, fresh if keep else tracked
+
+    def _alternative_pose(self, tr: Track, tracked: ObjectPose) -> ObjectPose | None:
+        """The track's alternative moved with its tracked pose in this frame, or None."""
+        if tr.alternative is None:
+            return None
+        R_rel, t_rel = tr.alternative
+        R = tracked.rotation
+        return tracked.replace(rotation=R @ R_rel, translation=tracked.translation + R @ t_rel)
+
+    def _keep_alternative(self, tr: Track, loser: ObjectPose | None) -> None:
+        """After a confirmation: keep ``loser`` as the alternative of ``tr``'s (accepted)
+        pose while the vote goes on, else end it."""
+        if loser is None:
+            tr.alternative, tr.votes = None, 0
+            return
+        R = tr.pose.rotation
+        tr.alternative = (R.T @ loser.rotation, R.T @ (loser.translation - tr.pose.translation))
+        tr.votes += 1
+
+    def _votes(self, tr: Track) -> bool:
+        """Whether a disagreeing re-estimate of ``tr`` starts a vote (``vote``)."""
+        cfg = self.config
+        return cfg.vote_frames > 0 and (cfg.vote == "all" or (cfg.vote == "auto"
+                                                              and tr.segmented))
 
     def _confirm_by_estimator(self, tr: Track) -> bool:
         """Whether the full estimator (not the backend alone) confirms ``tr`` when young."""

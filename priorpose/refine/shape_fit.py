@@ -24,6 +24,7 @@ refiner searches around a backend's pose (:mod:`priorpose.refine.align`).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -171,6 +172,63 @@ def instance_points(pose: ObjectPose, min_points: int = 4) -> np.ndarray | None:
     return None if rec is None else rec.finite_points(min_points)
 
 
+class _MovingNearest:
+    """The nearest shape point of each query point within a distance, for query points that
+    move a little from one ICP step to the next: exactly :meth:`cKDTree.query`'s answer
+    (``distance_upper_bound``: strictly closer), from a few candidates per point.
+
+    A refresh stores each point's ``k`` nearest shape points within twice the distance; every
+    other shape point is then at least ``radius`` (the ``k``-th distance, or that bound where
+    fewer were found) from where the point was. After the point moved by ``delta``, the best
+    candidate is the nearest shape point (and "none within the distance" is the answer) when
+    the smaller of its distance and the bound is below ``radius - delta``; points for which
+    that cannot be certified are asked of the tree, and most points moving that far starts a
+    refresh. The registration then follows the same correspondences as with a tree query per
+    step, at a fraction of the cost (docs/tracking.md, session 14).
+    """
+
+    def __init__(self, tree: object, shape: np.ndarray, k: int = 8):
+        self.tree, self.k = tree, min(int(k), len(shape))
+        self.padded = np.vstack([shape, np.full((1, 3), np.inf)])  # index len(shape): none
+        self.missing = len(shape)
+        self.ref: np.ndarray | None = None
+
+    def _refresh(self, x: np.ndarray, bound: float) -> None:
+        reach = 2.0 * bound
+        dk, jk = self.tree.query(x, k=self.k, distance_upper_bound=reach)
+        dk, jk = dk.reshape(len(x), -1), jk.reshape(len(x), -1)
+        self.ref, self.idx, self.bound = x.copy(), jk, bound
+        self.cand = self.padded[jk]  # (N, k, 3)
+        self.radius = np.where(np.isfinite(dk[:, -1]), dk[:, -1], reach)
+
+    def _candidates(self, x: np.ndarray, bound: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(best distance, its index, unsure)`` among each point's candidates."""
+        assert self.ref is not None
+        delta = np.linalg.norm(x - self.ref, axis=1)
+        diff = self.cand - x[:, None, :]
+        d2 = np.einsum("nkc,nkc->nk", diff, diff)
+        rows = np.arange(len(x))
+        a = d2.argmin(1)
+        best = np.sqrt(d2[rows, a])
+        return best, self.idx[rows, a], ~(np.minimum(best, bound) < self.radius - delta)
+
+    def query(self, x: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(d (N,), j (N,))`` as ``tree.query(x, distance_upper_bound=bound)``."""
+        if self.ref is None or len(x) != len(self.ref) or bound > self.bound:
+            self._refresh(x, bound)
+        best, j, unsure = self._candidates(x, bound)
+        if unsure.mean() > 0.25:  # most moved too far: new candidates
+            self._refresh(x, bound)
+            best, j, unsure = self._candidates(x, bound)
+        within = best < bound
+        d = np.where(within, best, np.inf)
+        j = np.where(within, j, self.missing)
+        if unsure.any():
+            d[unsure], j[unsure] = self.tree.query(x[unsure], distance_upper_bound=bound)
+        return d, j
+
+
 class ShapeAligner:
     """Registers and scores pose hypotheses of one object; see the module docstring.
 
@@ -295,23 +353,25 @@ class ShapeAligner:
         Q = self.points
         Qe = Q @ E  # (K, 2) the observed points in the plane
         shape = float(s0) * self.shape
-        tree, n_iter = self._tree, int(cfg.icp_iterations)
+        nearest, n_iter = _MovingNearest(self._tree, self.shape), int(cfg.icp_iterations)
         for dist in dists:
             last_rmse, last_fit = -1.0, -1.0
             for _ in range(n_iter):
-                d, j = tree.query(((Q - t) @ R) / s0, distance_upper_bound=dist)
+                d, j = nearest.query(((Q - t) @ R) / s0, dist)
                 ok = d < np.inf
-                n = int(ok.sum())
+                n = int(np.count_nonzero(ok))
                 if n < 3:
                     break
-                rmse, fit = float(np.sqrt((d[ok] ** 2).mean())), n / len(d)
+                # (means as sums / n: numpy's mean is that, without its per-call overhead)
+                dk = d[ok]
+                rmse, fit = math.sqrt((dk * dk).sum() / n), n / len(d)
                 if abs(last_rmse - rmse) <= 1e-6 * last_rmse and abs(last_fit - fit) <= 1e-6:
                     break  # Open3D's criteria: fitness and RMSE no longer change
                 last_rmse, last_fit = rmse, fit
                 P = shape[j[ok]] @ R.T + t  # (n, 3) matched shape points, camera frame
                 qe = Qe[ok]
-                pc, qc = P.mean(0), Q[ok].mean(0)
-                a, b = (P - pc) @ E, qe - qe.mean(0)  # (n, 2) centred, in the plane
+                pc, qc = P.sum(0) / n, Q[ok].sum(0) / n
+                a, b = (P - pc) @ E, qe - qe.sum(0) / n  # (n, 2) centred, in the plane
                 theta = float(np.arctan2((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum(),
                                          (a * b).sum()))
                 Rt = np.eye(3) + np.sin(theta) * K + (1.0 - np.cos(theta)) * K2
