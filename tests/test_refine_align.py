@@ -265,7 +265,7 @@ def test_moving_nearest_answers_exactly_as_the_kd_tree():
         d0, j0 = tree.query(x, distance_upper_bound=bound)
         d1, j1 = nearest.query(x, bound)
         assert np.array_equal(j0, j1) and np.array_equal(np.isinf(d0), np.isinf(d1))
-        assert np.allclose(d0[np.isfinite(d0)], d1[np.isfinite(d1)], rtol=1e-12, atol=0)
+        assert np.array_equal(d0, d1)  # to the last bit
         asked += int(np.isfinite(d0).sum())
     assert asked > 10000  # most points had a neighbour within the bound
 

@@ -332,6 +332,9 @@ def test_reclassify_relabels_a_track_the_classifier_now_labels_better(frames, es
                        _errors(frames[1], _owner(frames[1], o.mask), o.pose))
                for o in out for tr in tracker.tracks if tr.id == o.track_id}
         results[reclassify] = (got[bowl.id], got[camera.id], bowl.category)
+        # a relabelled track's world pose starts again from this frame (it was the other
+        # category's box); the others go on
+        assert (bowl.world_samples == 1) == reclassify and camera.world_samples == 2
     (_, cat, _, _), (_, cam_cat, _, _), bowl_cat = results[False]
     assert cat == "mug" and cam_cat == "mug" and bowl_cat == "mug"  # labels stay as set
     (mode, cat, why, (rot, trans)), (_, cam_cat, _, _), bowl_cat = results[True]

@@ -207,14 +207,7 @@ class PoseEstimator:
                     "detections or set `segmenter: tabletop`"
                 )
             detections = self.segmenter.segment(frame)
-        detections = list(detections)
-        for i, det in enumerate(detections):
-            if not isinstance(det, Detection):
-                raise InvalidInputError(f"detections[{i}] must be a Detection, got {type(det).__name__}")
-            if det.mask.shape != frame.depth.shape:
-                raise InvalidInputError(
-                    f"detections[{i}].mask is {det.mask.shape} but the frame is {frame.depth.shape}"
-                )
+        detections = _checked_detections(frame, detections)
 
         results: list[ObjectPose | None] = [None] * len(detections)
         observations: dict[int, ObjectObservation] = {}
@@ -307,10 +300,14 @@ class PoseEstimator:
         or a classifier failure is returned as it is with score None.
 
         Raises:
-            ConfigError: a detection has no category and the estimator has no classifier.
+            InvalidInputError: ``frame`` is not an RGBDFrame or a detection is malformed.
+            ConfigError: a detection without a category has enough depth points to be
+                classified and the estimator has no classifier.
         """
-        dets = list(detections)
-        observations = {i: o for i, d in enumerate(dets) if d.category is None
+        if not isinstance(frame, RGBDFrame):
+            raise InvalidInputError(f"frame must be an RGBDFrame, got {type(frame).__name__}")
+        dets = _checked_detections(frame, detections)
+        observations = {i: o for i, d in enumerate(dets) if d.category is None and d.mask.any()
                         and (o := self.observe(frame, d)) is not None}
         labeled, scores = self._classify(frame, dets, observations, {})
         return [(d, scores.get(i)) for i, d in enumerate(labeled)]
@@ -430,3 +427,16 @@ def _plausible(pose: ObjectPose, prior: CategoryPrior) -> ObjectPose:
                 f"{lo:g}-{hi:g} m of a {pose.category}: {hint} (set `size_ranges` to change "
                 "the range)")
 
+
+def _checked_detections(frame: RGBDFrame, detections: Sequence[Detection]) -> list[Detection]:
+    """``detections`` as a list, each a :class:`Detection` with a mask of the frame's shape
+    (else :class:`InvalidInputError` naming it)."""
+    dets = list(detections)
+    for i, det in enumerate(dets):
+        if not isinstance(det, Detection):
+            raise InvalidInputError(f"detections[{i}] must be a Detection, got {type(det).__name__}")
+        if det.mask.shape != frame.depth.shape:
+            raise InvalidInputError(
+                f"detections[{i}].mask is {det.mask.shape} but the frame is {frame.depth.shape}"
+            )
+    return dets

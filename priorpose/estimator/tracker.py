@@ -637,7 +637,7 @@ class PoseTracker:
                 else:
                     tr.missed += 1
         relabeled = self._reclassify(frame, jobs, dets is not None) if segmented \
-            and cfg.reclassify else set()
+            and cfg.reclassify else {}
         for job in jobs:  # the hypothesis moves as the observed points moved
             tr = job.track
             if job.centre is not None and tr.last_frame == self.frame_index - 1:
@@ -702,7 +702,8 @@ class PoseTracker:
                     keep = b is not None and (a is None or b > a + margin)
                     if self._votes(job.track) or (reason == "confirm"
                                                   and self._confirm_by_estimator(job.track)):
-                        keep, loser = self._vote(job.track, pose if pose.ok else None,
+                        # a fresh pose without a shape score cannot outvote the tracked one
+                        keep, loser = self._vote(job.track, pose if a is not None else None,
                                                  tracked_pose, keep, reason)
                     if keep:
                         pose, mode = tracked_pose, "tracked"
@@ -712,6 +713,10 @@ class PoseTracker:
                                                  "tracked_score": b}))
                     self._keep_alternative(job.track, loser)
                 else:
+                    if reason == "category":  # not found as the new category: as it was
+                        tr = job.track
+                        tr.category, tr.category_score, tr.reconstruction = \
+                            relabeled[tr.id]
                     job.track.missed += 1
         if new:
             assert dets is not None
@@ -740,18 +745,21 @@ class PoseTracker:
     # -- steps ------------------------------------------------------------------------------
 
 
-    def _reclassify(self, frame: RGBDFrame, jobs: list[_Job], detected: bool) -> set[int]:
+    def _reclassify(self, frame: RGBDFrame, jobs: list[_Job], detected: bool
+                    ) -> dict[int, tuple[str, float | None, Reconstruction | None]]:
         """``reclassify``: label again the masks of the tracks the classifier labelled (all on a
         frame the segmenter ran, ``detected``; else those in their ``confirm_frames``); the
         ids of those it now labels as another category with a higher score (their category
-        and score changed here), the others' highest score kept."""
-        todo = [j for j in jobs if j.track.category_score is not None and (
+        and score changed here) with their old category, score and reconstruction (restored
+        if the estimate as the new category fails), the others' highest score kept. Only
+        tracks of the tracker's own segmenter (``Track.segmented``) are labelled again."""
+        todo = [j for j in jobs if j.track.segmented and j.track.category_score is not None and (
             detected or (j.track.last_frame == self.frame_index - 1
                          and 0 < self.frame_index - j.track.estimated_frame
                          <= self.config.confirm_frames))]
+        out: dict[int, tuple[str, float | None, Reconstruction | None]] = {}
         if not todo or self.estimator.classifier is None:
-            return set()
-        out = set()
+            return out
         labels = self.estimator.classify(frame, [Detection(j.mask) for j in todo])
         for job, (det, score) in zip(todo, labels):
             tr = job.track
@@ -761,9 +769,11 @@ class PoseTracker:
             if det.category == tr.category:
                 tr.category_score = max(tr.category_score, score)
             elif score > tr.category_score and det.category in self.estimator.priors:
+                out[tr.id] = (tr.category, tr.category_score, tr.reconstruction)
                 tr.category, tr.category_score = det.category, score
                 tr.alternative, tr.votes, tr.reconstruction = None, 0, None
-                out.add(tr.id)
+                tr.disagreements = 0
+                _clear_world(tr)  # its world pose was the other category's box
         return out
 
     def _vote(self, tr: Track, fresh: ObjectPose | None, tracked: ObjectPose, keep: bool,
@@ -781,6 +791,8 @@ class PoseTracker:
             return False, None  # the alternative had it right: two estimates agree
         if not self._votes(tr) or tr.votes >= cfg.vote_frames:
             return keep, None
+        if alt is not None:  # the vote goes on with the same alternative
+            return keep, alt
         return keep, fresh if keep else tracked
 
     def _alternative_pose(self, tr: Track, tracked: ObjectPose) -> ObjectPose | None:

@@ -182,9 +182,10 @@ class _MovingNearest:
     fewer were found) from where the point was. After the point moved by ``delta``, the best
     candidate is the nearest shape point (and "none within the distance" is the answer) when
     the smaller of its distance and the bound is below ``radius - delta``; points for which
-    that cannot be certified are asked of the tree, and most points moving that far starts a
-    refresh. The registration then follows the same correspondences as with a tree query per
-    step, at a fraction of the cost (docs/tracking.md, session 14).
+    that cannot be certified are asked of the tree, and more than a quarter of the points
+    moving that far starts a refresh. The registration then follows the same correspondences
+    as with a tree query per step (up to exact ties between distinct shape points, where the
+    tree's pick is its own), at a fraction of the cost (docs/tracking.md, session 14).
     """
 
     def __init__(self, tree: object, shape: np.ndarray, k: int = 8):
@@ -207,11 +208,14 @@ class _MovingNearest:
         assert self.ref is not None
         delta = np.linalg.norm(x - self.ref, axis=1)
         diff = self.cand - x[:, None, :]
-        d2 = np.einsum("nkc,nkc->nk", diff, diff)
+        dx, dy, dz = diff[..., 0], diff[..., 1], diff[..., 2]
+        d2 = (dx * dx + dy * dy) + dz * dz  # summed in the tree's order: the same last bit
         rows = np.arange(len(x))
         a = d2.argmin(1)
         best = np.sqrt(d2[rows, a])
-        return best, self.idx[rows, a], ~(np.minimum(best, bound) < self.radius - delta)
+        # a margin of 1e-9 (shape units) against rounding at the certificate's edge
+        sure = np.minimum(best, bound) < self.radius - delta - 1e-9
+        return best, self.idx[rows, a], ~sure
 
     def query(self, x: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
         """``(d (N,), j (N,))`` as ``tree.query(x, distance_upper_bound=bound)``."""
