@@ -343,6 +343,8 @@ def test_reclassify_relabels_a_track_the_classifier_now_labels_better(frames, es
     assert cam_cat == "mug"
     with pytest.raises(ConfigError, match="reclassify"):
         PoseTracker(estimator, reclassify="yes")
+    with pytest.raises(InvalidInputError, match="observations"):
+        estimator.classify(frames[0].frame, _gt_dets(frames[0])[0], [])
 
 
 def test_bad_input_and_config_raise_typed_errors(frames, estimator):

@@ -293,11 +293,13 @@ class PoseEstimator:
             return detections, {}
         return out, scores
 
-    def classify(self, frame: RGBDFrame, detections: Sequence[Detection]
+    def classify(self, frame: RGBDFrame, detections: Sequence[Detection],
+                 observations: Sequence[ObjectObservation | None] | None = None,
                  ) -> list[tuple[Detection, float | None]]:
         """The detections as :meth:`predict` labels them: ``(detection, classifier score)``
         per detection, in order; a detection with a category, one with too few depth points
-        or a classifier failure is returned as it is with score None.
+        or a classifier failure is returned as it is with score None. ``observations``: the
+        detections' :meth:`observe` results where the caller has them (None: made here).
 
         Raises:
             InvalidInputError: ``frame`` is not an RGBDFrame or a detection is malformed.
@@ -307,9 +309,13 @@ class PoseEstimator:
         if not isinstance(frame, RGBDFrame):
             raise InvalidInputError(f"frame must be an RGBDFrame, got {type(frame).__name__}")
         dets = _checked_detections(frame, detections)
-        observations = {i: o for i, d in enumerate(dets) if d.category is None and d.mask.any()
-                        and (o := self.observe(frame, d)) is not None}
-        labeled, scores = self._classify(frame, dets, observations, {})
+        if observations is not None and len(observations) != len(dets):
+            raise InvalidInputError(f"classify got {len(observations)} observations for "
+                                    f"{len(dets)} detections")
+        obs = {i: o for i, d in enumerate(dets) if d.category is None and d.mask.any()
+               and (o := self.observe(frame, d) if observations is None
+                    else observations[i]) is not None}
+        labeled, scores = self._classify(frame, dets, obs, {})
         return [(d, scores.get(i)) for i, d in enumerate(labeled)]
 
     def _run_backend(self, batch: ObservationBatch) -> list[ObjectPose]:

@@ -102,6 +102,7 @@ from priorpose.core.symmetry import is_y_symmetric
 from priorpose.errors import ConfigError, InvalidInputError, TrackingError
 from priorpose.estimator.estimator import PoseEstimator, _plausible, _pose_problem
 from priorpose.geometry.similarity import umeyama
+from priorpose.observation import ObjectObservation
 from priorpose.refine.align import AlignConfig, AlignRefiner
 from priorpose.refine.support_plane import (
     TABLE_HEIGHT_M,
@@ -504,6 +505,17 @@ class _Job:
     score: float
     plane: SupportPlane | None = None  # the plane its own mask was cut with
     centre: np.ndarray | None = None  # the median of the mask's depth points (camera, m)
+    _observation: Any = dataclasses.field(default=None, repr=False)
+    _observed: bool = False
+
+    def observation(self, estimator: PoseEstimator, frame: RGBDFrame
+                    ) -> ObjectObservation | None:
+        """The estimator's observation of the mask (None: too few depth points), made once
+        per frame (it depends on the mask alone, not on the category)."""
+        if not self._observed:
+            self._observation = estimator.observe(frame, Detection(self.mask))
+            self._observed = True
+        return self._observation
 
 
 class PoseTracker:
@@ -657,8 +669,7 @@ class PoseTracker:
         if tracked:
             refined, centres, batch, items = self._refine_tracked(frame, tracked, hyps)
             check = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
-            young = [0 < self.frame_index - j.track.estimated_frame <= cfg.confirm_frames
-                     for j in tracked]
+            young = [self._young(j.track) for j in tracked]
             voting = [j.track.alternative is not None for j in tracked]
             by_est = [v or (y and self._confirm_by_estimator(j.track))
                       for v, y, j in zip(voting, young, tracked)]
@@ -753,14 +764,14 @@ class PoseTracker:
         and score changed here) with their old category, score and reconstruction (restored
         if the estimate as the new category fails), the others' highest score kept. Only
         tracks of the tracker's own segmenter (``Track.segmented``) are labelled again."""
-        todo = [j for j in jobs if j.track.segmented and j.track.category_score is not None and (
-            detected or (j.track.last_frame == self.frame_index - 1
-                         and 0 < self.frame_index - j.track.estimated_frame
-                         <= self.config.confirm_frames))]
+        todo = [j for j in jobs if j.track.segmented and j.track.category_score is not None
+                and (detected or (j.track.last_frame == self.frame_index - 1
+                                  and self._young(j.track)))]
         out: dict[int, tuple[str, float | None, Reconstruction | None]] = {}
         if not todo or self.estimator.classifier is None:
             return out
-        labels = self.estimator.classify(frame, [Detection(j.mask) for j in todo])
+        labels = self.estimator.classify(frame, [Detection(j.mask) for j in todo],
+                                         [j.observation(self.estimator, frame) for j in todo])
         for job, (det, score) in zip(todo, labels):
             tr = job.track
             if score is None or det.category is None:
@@ -775,6 +786,10 @@ class PoseTracker:
                 tr.disagreements = 0
                 _clear_world(tr)  # its world pose was the other category's box
         return out
+
+    def _young(self, tr: Track) -> bool:
+        """Whether ``tr`` is in its ``confirm_frames`` (after a full estimate)."""
+        return 0 < self.frame_index - tr.estimated_frame <= self.config.confirm_frames
 
     def _vote(self, tr: Track, fresh: ObjectPose | None, tracked: ObjectPose, keep: bool,
               reason: str) -> tuple[bool, ObjectPose | None]:
@@ -804,8 +819,8 @@ class PoseTracker:
         return tracked.replace(rotation=R @ R_rel, translation=tracked.translation + R @ t_rel)
 
     def _keep_alternative(self, tr: Track, loser: ObjectPose | None) -> None:
-        """After a confirmation: keep ``loser`` as the alternative of ``tr``'s (accepted)
-        pose while the vote goes on, else end it."""
+        """After a re-estimate that competed with the tracked pose: keep ``loser`` as the
+        alternative of ``tr``'s (accepted) pose while the vote goes on, else end it."""
         if loser is None:
             tr.alternative, tr.votes = None, 0
             return
@@ -1002,7 +1017,7 @@ class PoseTracker:
         dets, obs = [], []
         for j, job in enumerate(jobs):
             det = Detection(job.mask, job.track.category, job.score)
-            o = est.observe(frame, det)
+            o = job.observation(est, frame)
             poses.append(ObjectPose.failure(job.track.category, PoseStatus.TOO_FEW_POINTS,
                                             "too few depth points in the track's mask"))
             centres.append(None if o is None else np.median(o.points, axis=0))
