@@ -379,3 +379,66 @@ def test_a_box_whose_lowest_point_is_well_above_the_table_keeps_its_bottom():
     t_up, s_up = measured(0.03, np.array([0.06, 0.075, 0.06]))
     assert s_up[1] == pytest.approx(0.07, abs=0.001)
     assert t_up[1] == pytest.approx(0.45 - 0.015, abs=5e-4)
+
+
+def test_floor_pin_puts_an_object_whose_top_is_out_of_view_on_the_table():
+    # a 10 cm box upright on the plane y = 0.5 (camera y down), seen only up to 5 cm (its top
+    # out of the image), its centre 1.5 cm too low: the view does not cover its height, so
+    # `measure_box` keeps the centre along y; with floor_pin the bottom goes on the table
+    from priorpose.refine.shape_fit import ShapeAligner
+    from priorpose.refine.support_plane import SupportPlane
+
+    rng = np.random.default_rng(0)
+    frame = _scene_object("can")[0].frame
+    plane = SupportPlane(np.array([0.0, -1.0, 0.0]), 0.5, 1.0)
+    R = np.diag([1.0, -1.0, -1.0])
+    size = np.array([0.06, 0.10, 0.06])
+    true_t = np.array([0.0, 0.45, 1.0])  # 5 cm above the plane
+
+    def measured(bottom, pin, t_y=0.465):
+        pts = rng.uniform([-0.03, bottom, -0.03], [0.03, 0.05, 0.03], (4000, 3))
+        cam = (pts - [0, 0.05, 0]) @ R.T + true_t
+        al = ShapeAligner(cam, np.zeros((4, 3)), frame, plane)
+        return al.measure_box(R, np.array([0.0, t_y, 1.0]), size, axes=(1,),
+                              floor_gap_m=0.02, floor_pin=pin)
+
+    t_free, s_free = measured(0.008, False)
+    assert t_free[1] == pytest.approx(0.465) and s_free[1] == pytest.approx(0.10)
+    t_pin, s_pin = measured(0.008, True)
+    assert t_pin[1] == pytest.approx(0.45, abs=1e-9) and s_pin[1] == pytest.approx(0.10)
+    assert t_pin[0] == 0.0 and t_pin[2] == 1.0  # along the up axis only
+    # its foot hidden too (lowest point 3 cm up, more than the gap): not known to stand there
+    t_hidden, _ = measured(0.03, True)
+    assert t_hidden[1] == pytest.approx(0.465)
+
+
+@pytest.mark.parametrize("category", ["bottle", "can", "mug"])
+def test_floor_pin_keeps_a_body_of_revolution_whose_top_is_hidden_on_the_table(category):
+    # the top 40 % of the object out of the mask (its top out of the image) and the start
+    # 1.5 cm low along the axis: the registration slides along a body of revolution and
+    # keeps the start's position; with floor_pin the box's bottom goes on the table. Other
+    # shapes hold their position themselves and are not pinned (the same pose either way).
+    scene, obj = _scene_object(category)
+    gt = _gt_pose(obj)
+    up = gt.rotation[:, 1]
+    full = _batch(scene, obj)
+    frame, K = scene.frame, scene.frame.intrinsics
+    mask = full.detections[0].mask.copy()
+    v, u = np.nonzero(mask)
+    z = frame.depth[v, u]
+    points = np.stack([(u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy, z], 1)
+    top = (points - gt.translation) @ up > 0.1 * gt.size[1]
+    mask[v[top], u[top]] = False
+    batch = ObservationBatch(frame, [Detection(mask, category)], full.observations,
+                             full.categories, full.priors)
+    start = gt.replace(translation=gt.translation - 0.015 * up)
+    out = {pin: AlignRefiner(AlignConfig(measure_revolution_height=True, floor_pin=pin))
+           .refine(batch, [start])[0] for pin in (False, True)}
+    assert all(p.extras["refine"]["accepted"] for p in out.values())
+    along = {pin: float((p.translation - gt.translation) @ up) for pin, p in out.items()}
+    if category == "mug":
+        assert np.array_equal(out[True].translation, out[False].translation)
+        return
+    assert along[False] < -0.01, along  # slid with the start
+    assert abs(along[True]) < 0.003, along
+    assert out[True].size[1] == pytest.approx(out[False].size[1])  # the size kept

@@ -160,21 +160,26 @@ def test_the_network_check_replaces_a_yaw_the_registration_kept(frames, estimato
     the camera circles it) that the registration keeps (a fine registration only, the score
     triggers off): without checks it stays off; with ``check_every: 1`` the network alone
     disagrees, and the full estimate replaces it. (With the default registration v9's
-    tracker turns this camera back by itself.)"""
+    tracker turns this camera back by itself.) The tracks here come from the caller's
+    detections: ``check: auto`` (the default) leaves them unchecked, ``all`` checks them."""
     result = {}
-    for check in (0, 1):
-        tracker = PoseTracker(estimator, check_every=check, check_max_deg=6.0, check_count=1,
-                              icp_distances=[0.02, 0.01], min_score=-1e9, max_score_drop=1e9)
+    for check, which in ((0, "all"), (1, "auto"), (1, "all")):
+        tracker = PoseTracker(estimator, check_every=check, check=which, check_max_deg=6.0,
+                              check_count=1, icp_distances=[0.02, 0.01], min_score=-1e9,
+                              max_score_drop=1e9)
         camera, out, oids = _camera_turned_on_frame_2(frames, tracker, 15)
         obj = next(o for o in out if o.track_id == camera.id)
-        result[check] = (obj.mode, _errors(frames[2], oids[obj.detection], obj.pose),
-                         obj.pose.extras["track"]["reestimate"])
-    mode, (rot, _), _ = result[0]
-    assert mode == "tracked" and rot > 8.0
-    mode, (rot, trans), re = result[1]
+        result[check, which] = (obj.mode, _errors(frames[2], oids[obj.detection], obj.pose),
+                                obj.pose.extras["track"]["reestimate"])
+    for key in ((0, "all"), (1, "auto")):
+        mode, (rot, _), _ = result[key]
+        assert mode == "tracked" and rot > 8.0, key
+    mode, (rot, trans), re = result[1, "all"]
     assert mode == "redetected" and rot < 5.0 and trans < 2.0 and re["reason"] == "check"
     with pytest.raises(ConfigError, match="check_every"):
         PoseTracker(estimator, check_every=-1)
+    with pytest.raises(ConfigError, match=r"check 'some' is not valid. Valid: \['auto'"):
+        PoseTracker(estimator, check="some")
 
 
 def test_a_fresh_estimate_the_network_does_not_confirm_is_estimated_again(frames, estimator):
@@ -358,6 +363,11 @@ def test_bad_input_and_config_raise_typed_errors(frames, estimator):
         TrackerConfig(smoothing=1.0)
     with pytest.raises(ConfigError, match="measure_height must be true or false"):
         TrackerConfig(measure_height="yes")
+    with pytest.raises(ConfigError, match="floor_pin must be true or false"):
+        TrackerConfig(floor_pin=1)
+    # the tracker's refiner pins the tracked boxes to the table (AlignConfig.floor_pin)
+    assert PoseTracker(estimator).refiner.config.floor_pin
+    assert not PoseTracker(estimator, floor_pin=False).refiner.config.floor_pin
     with pytest.raises(InvalidInputError, match="needs a PoseEstimator"):
         PoseTracker("default")  # type: ignore[arg-type]
     tracker = PoseTracker(estimator)

@@ -30,8 +30,10 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
    follows a small turn by itself), the registration runs at the distances ``icp_distances``
    (one coarse step, then the finest), and the table plane is refitted from the carried one
    (:func:`~priorpose.refine.support_plane.refit_support_plane`) instead of searched for by
-   RANSAC. The other parameters (shape, up snapping, box re-measurement, score) are those of
-   the estimator's own ``align`` refiner when it has one.
+   RANSAC; a body of revolution standing on the table whose height the view does not cover
+   keeps the bottom of its box on the table (``floor_pin``). The other parameters (shape, up snapping,
+   box re-measurement, score) are those of the estimator's own ``align`` refiner when it has
+   one.
 4. **Re-detection**: a tracked object whose shape score (``extras["refine"]["fit_score_*"]``,
    the score the refiner ranks poses by, without the agreement term) falls below
    ``min_score`` or more than ``max_score_drop`` below the track's running mean, and a track
@@ -40,7 +42,9 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
    same observation (same points, same plane search) wins. A track of the tracker's own
    segmenter (``vote``) whose competing fresh estimate disagrees with it starts a vote: the
    loser is kept as its alternative and the next frame's full estimate decides between the
-   two (``vote_frames``).
+   two (``vote_frames``). Every ``check_every`` frames the network alone looks at the
+   tracks of ``check`` again, and one it disagrees with ``check_count`` times in a row is
+   re-estimated the same way.
 5. **New objects**: detections no track takes are estimated by the full estimator (with its
    classifier where they have no category) and start new tracks; a detection whose pose is
    not ``ok`` starts none and is returned with ``track_id`` None. A track labelled by the
@@ -124,7 +128,9 @@ TRACK_MODES = ("new", "tracked", "redetected", "untracked")
 _MOTIONS = ("constant_velocity", "scene", "static")
 _SIZES = ("track", "frame")
 _CONFIRMERS = ("auto", "network", "estimator")
-_VOTERS = ("auto", "all", "none")
+#: which tracks a rule applies to (``vote``, ``check``): ``auto`` = those of the tracker's own
+#: segmenter (``Track.segmented``)
+_TRACK_SETS = ("auto", "all", "none")
 #: ``motion: scene``: a track's table normal enters the camera fit as a second point this far
 #: (m) above its centre (docs/tracking.md: without it two objects cannot fix the camera)
 _NORMAL_LEVER_M = 0.2
@@ -156,6 +162,11 @@ class TrackerConfig:
             bowl) and its centre along its axis from the observed points
             (:class:`~priorpose.refine.align.AlignConfig`'s ``measure_revolution_height``);
             off, it keeps the first estimate's (chosen on val, docs/tracking.md).
+        floor_pin: a tracked body of revolution standing on its table whose height the view
+            does not cover (a bottle whose top is out of the image) keeps the bottom of its box
+            on the table (:class:`~priorpose.refine.align.AlignConfig`'s ``floor_pin``); off, its
+            position along its up axis is the registration's, which slides along a body of
+            revolution from frame to frame (session 15, docs/tracking.md).
         min_score: re-detect a tracked object whose shape score is below this ...
         max_score_drop: ... or more than this below its running mean.
         score_momentum: weight of the past in that running mean (exponential, in [0, 1)).
@@ -177,7 +188,12 @@ class TrackerConfig:
             disagreement is as often the network's own error, a flip of one frame, as the
             track's): the shape registration cannot see an object
             turn about a near-symmetry axis (a mug's body) and would keep its yaw while the
-            camera moves round it; 0: no checks.
+            camera moves round it; 0: no checks (the default: with the segmenter and the
+            votes, ``check_every: 5`` fixed one val sequence and broke two others, 18 val
+            sequences of 30 frames at 640x480 3.3° -> 3.9°; docs/tracking.md, session 15).
+        check: which tracks are checked: ``"auto"`` (those started from the tracker's own
+            segmenter's masks, as ``vote``; with a detector's masks the checks changed nothing
+            on val but their cost, docs/tracking.md, session 15), ``"all"`` or ``"none"``.
         check_max_deg: the disagreement (degrees; between the y axes for y-symmetric
             categories) that counts.
         check_count: disagreements in a row that trigger the re-estimate.
@@ -241,6 +257,7 @@ class TrackerConfig:
     n_hypotheses: int = 1
     icp_distances: tuple[float, ...] = (0.08, 0.02)
     measure_height: bool = True
+    floor_pin: bool = True
     min_score: float = 0.1
     max_score_drop: float = 0.2
     score_momentum: float = 0.7
@@ -250,6 +267,7 @@ class TrackerConfig:
     min_height_m: float = TABLE_HEIGHT_M
     motion: str = "scene"
     check_every: int = 0
+    check: str = "auto"
     check_max_deg: float = 15.0
     check_count: int = 2
     check_score_margin: float = 0.05
@@ -292,9 +310,10 @@ class TrackerConfig:
         if self.confirm_with not in _CONFIRMERS:
             raise ConfigError(f"tracker confirm_with {self.confirm_with!r} is not valid. "
                               f"Valid: {list(_CONFIRMERS)}")
-        if self.vote not in _VOTERS:
-            raise ConfigError(f"tracker vote {self.vote!r} is not valid. Valid: "
-                              f"{list(_VOTERS)}")
+        for key in ("vote", "check"):
+            if getattr(self, key) not in _TRACK_SETS:
+                raise ConfigError(f"tracker {key} {getattr(self, key)!r} is not valid. Valid: "
+                                  f"{list(_TRACK_SETS)}")
         if self.size not in _SIZES:
             raise ConfigError(f"tracker size {self.size!r} is not valid. Valid: {list(_SIZES)}")
         d = self.icp_distances
@@ -303,12 +322,10 @@ class TrackerConfig:
             raise ConfigError(f"tracker icp_distances must be a list of positive distances, "
                               f"got {d!r}")
         object.__setattr__(self, "icp_distances", tuple(float(x) for x in d))
-        if not isinstance(self.reclassify, (bool, np.bool_)):
-            raise ConfigError(f"tracker reclassify must be true or false, got "
-                              f"{self.reclassify!r}")
-        if not isinstance(self.measure_height, (bool, np.bool_)):
-            raise ConfigError(f"tracker measure_height must be true or false, got "
-                              f"{self.measure_height!r}")
+        for key in ("reclassify", "measure_height", "floor_pin"):
+            if not isinstance(getattr(self, key), (bool, np.bool_)):
+                raise ConfigError(f"tracker {key} must be true or false, got "
+                                  f"{getattr(self, key)!r}")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | TrackerConfig) -> TrackerConfig:
@@ -557,7 +574,7 @@ class PoseTracker:
             min_width_deg=min(own.min_width_deg, cfg.search_width_deg),
             full_circle_deg=max(own.full_circle_deg, cfg.search_width_deg + 1.0),
             n_local=cfg.n_hypotheses, icp_distances=cfg.icp_distances,
-            measure_revolution_height=cfg.measure_height),
+            measure_revolution_height=cfg.measure_height, floor_pin=cfg.floor_pin),
             seed=estimator.config.seed)
         self.reset()
 
@@ -668,17 +685,19 @@ class PoseTracker:
             if j.track.last_frame != self.frame_index - 1 or j.track.id in relabeled]
         if tracked:
             refined, centres, batch, items = self._refine_tracked(frame, tracked, hyps)
-            check = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
+            check_frame = cfg.check_every > 0 and self.frame_index % cfg.check_every == 0
+            checks = [check_frame and self._applies(cfg.check, j.track) for j in tracked]
             young = [self._young(j.track) for j in tracked]
             voting = [j.track.alternative is not None for j in tracked]
             by_est = [v or (y and self._confirm_by_estimator(j.track))
                       for v, y, j in zip(voting, young, tracked)]
             young = [y or v for y, v in zip(young, voting)]
             by_net = [y and not e for y, e in zip(young, by_est)]
-            disagree = (self._disagrees(batch, items, refined, None if check else by_net)
-                        if check or any(by_net) else [False] * len(tracked))
-            for job, pose, centre, off, confirm, full in zip(tracked, refined, centres,
-                                                             disagree, young, by_est):
+            asked = [c or n for c, n in zip(checks, by_net)]
+            disagree = (self._disagrees(batch, items, refined, asked) if any(asked)
+                        else [False] * len(tracked))
+            for job, pose, centre, off, confirm, full, check in zip(
+                    tracked, refined, centres, disagree, young, by_est, checks):
                 fit, ref = _fit_score(pose), job.track.reference_score
                 if check:
                     job.track.disagreements = job.track.disagreements + 1 if off else 0
@@ -828,16 +847,20 @@ class PoseTracker:
         tr.alternative = (R.T @ loser.rotation, R.T @ (loser.translation - tr.pose.translation))
         tr.votes += 1
 
+    @staticmethod
+    def _applies(which: str, tr: Track) -> bool:
+        """Whether a rule for the tracks ``which`` (one of :data:`_TRACK_SETS`) takes ``tr``:
+        ``auto`` takes the tracks of the tracker's own segmenter."""
+        return which == "all" or (which == "auto" and tr.segmented)
+
     def _votes(self, tr: Track) -> bool:
         """Whether a disagreeing re-estimate of ``tr`` starts a vote (``vote``)."""
-        cfg = self.config
-        return cfg.vote_frames > 0 and (cfg.vote == "all" or (cfg.vote == "auto"
-                                                              and tr.segmented))
+        return self.config.vote_frames > 0 and self._applies(self.config.vote, tr)
 
     def _confirm_by_estimator(self, tr: Track) -> bool:
         """Whether the full estimator (not the backend alone) confirms ``tr`` when young."""
-        return self.config.confirm_with == "estimator" or (
-            self.config.confirm_with == "auto" and tr.segmented)
+        which = {"estimator": "all", "auto": "auto"}.get(self.config.confirm_with, "none")
+        return self._applies(which, tr)
 
     def _check(self, frame: Any, detections: Sequence[Detection] | None
                ) -> list[Detection] | None:

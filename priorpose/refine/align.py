@@ -180,6 +180,16 @@ class AlignConfig:
             table are gone, so the lowest observed point is at least that high; val, v9:
             IoU75 82.3 -> 83.2, pose metrics equal, docs/refinement.md); 0: the lowest
             observed point, as before session 12.
+        floor_pin: with ``floor_gap_m`` and ``measure_revolution_height``, a body of
+            revolution standing on the plane whose height the view does not cover (its top
+            out of the image or hidden) keeps its size and has the bottom of its box put on
+            the plane, instead of the registration's position along its axis (which slides
+            along a cylinder's body; other shapes hold their position, and there the size an
+            uncovered axis keeps is the less reliable: a tracked laptop lost 1.3 -> 2.4 cm on
+            val with them pinned too). Off by default (the full estimator starts each frame
+            from the network's position); on in the
+            :class:`~priorpose.estimator.PoseTracker`'s refiner (``floor_pin``), where the
+            slide accumulates from frame to frame (docs/tracking.md).
     """
 
     use_support_plane: bool = True
@@ -210,6 +220,7 @@ class AlignConfig:
     workers: int = 1
     min_height_m: float = TABLE_HEIGHT_M
     floor_gap_m: float = 0.02
+    floor_pin: bool = False
 
     def __post_init__(self) -> None:
         if self.measure not in ("none", "size", "box"):
@@ -440,7 +451,8 @@ class AlignRefiner(Refiner):
             size = aligner.measure_size(R, t, size, symmetric)
         elif cfg.measure == "box" and (not symmetric or cfg.measure_revolution_height):
             t, size = aligner.measure_box(R, t, size, axes=(1,) if symmetric else (0, 1, 2),
-                                          floor_gap_m=cfg.floor_gap_m if snapped else 0.0)
+                                          floor_gap_m=cfg.floor_gap_m if snapped else 0.0,
+                                          floor_pin=cfg.floor_pin and symmetric)
         info.update(rotation_change_deg=geodesic_angle_deg(R, R0),
                     translation_change_m=float(np.linalg.norm(t - t0)),
                     scale_change=float(best.scale / s0 - 1.0))

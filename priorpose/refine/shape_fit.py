@@ -451,8 +451,8 @@ class ShapeAligner:
         return size
 
     def measure_box(self, R: np.ndarray, t: np.ndarray, size: np.ndarray,
-                    axes: tuple[int, ...] = (0, 1, 2), floor_gap_m: float = 0.0
-                    ) -> tuple[np.ndarray, np.ndarray]:
+                    axes: tuple[int, ...] = (0, 1, 2), floor_gap_m: float = 0.0,
+                    floor_pin: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``(t, size)`` with the box re-measured on the canonical ``axes`` the view covers:
         there the size is the observed extent (as :meth:`measure_size`) and the centre the
         middle of the observed interval; other axes keep ``t`` and ``size``. All three axes
@@ -463,17 +463,23 @@ class ShapeAligner:
         normal: where the lowest observed point is at most this (m) above the plane, the
         object stands on it and the bottom of its box is the plane, not the lowest point
         (the points just above the table are dropped before the registration, and the
-        lowest are hidden by the object's own curve)."""
+        lowest are hidden by the object's own curve). ``floor_pin`` with it: where such an
+        object's height is not covered (its top out of view or hidden), its box keeps its
+        size and its bottom is put on the plane (else only a covered axis moves: the centre
+        along an uncovered axis is the registration's, which can slide along a cylinder)."""
         local = (self.points - t) @ R  # metric, canonical axes
         lo, hi = np.percentile(local, 0.5, axis=0), np.percentile(local, 99.5, axis=0)
         plane = self.plane
+        floor = None  # the plane along y from t, where the object stands on it
         if floor_gap_m > 0 and plane is not None and 1 in axes:
             cos = float(R[:, 1] @ plane.normal)
             if cos > 0.99:  # upright on it
-                floor = -float(plane.height(t[None])[0]) / cos  # the plane along y, from t
-                if floor <= lo[1] <= floor + floor_gap_m:
-                    lo[1] = floor
+                below = -float(plane.height(t[None])[0]) / cos
+                if below <= lo[1] <= below + floor_gap_m:
+                    lo[1] = floor = below
         covered = (hi - lo >= 0.9 * size) & (hi - lo <= 1.5 * size)
         covered &= np.isin(np.arange(3), axes)
         shift = np.where(covered, (lo + hi) / 2, 0.0)
+        if floor_pin and floor is not None and hi[1] - lo[1] < 0.9 * size[1]:
+            shift[1] = floor + size[1] / 2  # the bottom on the table, the size kept
         return t + R @ shift, np.where(covered, hi - lo, size)
