@@ -410,6 +410,8 @@ def test_floor_pin_puts_an_object_whose_top_is_out_of_view_on_the_table():
     # its foot hidden too (lowest point 3 cm up, more than the gap): not known to stand there
     t_hidden, _ = measured(0.03, True)
     assert t_hidden[1] == pytest.approx(0.465)
+    with pytest.raises(ConfigError, match="floor_pin must be true or false"):
+        AlignConfig(floor_pin="no")
 
 
 @pytest.mark.parametrize("category", ["bottle", "can", "mug"])
@@ -417,7 +419,8 @@ def test_floor_pin_keeps_a_body_of_revolution_whose_top_is_hidden_on_the_table(c
     # the top 40 % of the object out of the mask (its top out of the image) and the start
     # 1.5 cm low along the axis: the registration slides along a body of revolution and
     # keeps the start's position; with floor_pin the box's bottom goes on the table. Other
-    # shapes hold their position themselves and are not pinned (the same pose either way).
+    # shapes are not pinned (a mug: the same pose either way), and without
+    # measure_revolution_height nothing is measured along the axis, so nothing is pinned.
     scene, obj = _scene_object(category)
     gt = _gt_pose(obj)
     up = gt.rotation[:, 1]
@@ -435,6 +438,9 @@ def test_floor_pin_keeps_a_body_of_revolution_whose_top_is_hidden_on_the_table(c
     out = {pin: AlignRefiner(AlignConfig(measure_revolution_height=True, floor_pin=pin))
            .refine(batch, [start])[0] for pin in (False, True)}
     assert all(p.extras["refine"]["accepted"] for p in out.values())
+    unmeasured = [AlignRefiner(AlignConfig(floor_pin=pin)).refine(batch, [start])[0]
+                  for pin in (False, True)]
+    assert np.array_equal(unmeasured[0].translation, unmeasured[1].translation)
     along = {pin: float((p.translation - gt.translation) @ up) for pin, p in out.items()}
     if category == "mug":
         assert np.array_equal(out[True].translation, out[False].translation)

@@ -162,11 +162,11 @@ class TrackerConfig:
             bowl) and its centre along its axis from the observed points
             (:class:`~priorpose.refine.align.AlignConfig`'s ``measure_revolution_height``);
             off, it keeps the first estimate's (chosen on val, docs/tracking.md).
-        floor_pin: a tracked body of revolution standing on its table whose height the view
-            does not cover (a bottle whose top is out of the image) keeps the bottom of its box
-            on the table (:class:`~priorpose.refine.align.AlignConfig`'s ``floor_pin``); off, its
-            position along its up axis is the registration's, which slides along a body of
-            revolution from frame to frame (session 15, docs/tracking.md).
+        floor_pin: with ``measure_height``, a tracked body of revolution standing on its table
+            whose height the view does not cover (a bottle whose top is out of the image) keeps
+            the bottom of its box on the table (:class:`~priorpose.refine.align.AlignConfig`'s
+            ``floor_pin``); off, its position along its axis is the registration's, which
+            slides along the body from frame to frame (session 15, docs/tracking.md).
         min_score: re-detect a tracked object whose shape score is below this ...
         max_score_drop: ... or more than this below its running mean.
         score_momentum: weight of the past in that running mean (exponential, in [0, 1)).
@@ -182,18 +182,20 @@ class TrackerConfig:
             points moved) or ``"constant_velocity"`` (the last pose moved by the last
             frame-to-frame motion first); docs/tracking.md has the measurements.
         check_every: every ``check_every``-th frame the backend alone (the network, without
-            the refiner) re-estimates the tracked objects, and one whose rotation it puts more
-            than ``check_max_deg`` from the tracked pose at ``check_count`` checks in a row is
-            re-estimated by the full estimator, whose pose replaces the tracked one (a single
-            disagreement is as often the network's own error, a flip of one frame, as the
-            track's): the shape registration cannot see an object
+            the refiner) re-estimates the tracked objects of ``check``, and one whose rotation
+            it puts more than ``check_max_deg`` from the tracked pose at ``check_count`` checks
+            in a row is re-estimated by the full estimator, whose pose competes with the
+            tracked one as a confirmation's does (``check_score_margin``, or a vote: below; a
+            single disagreement is as often the network's own error, a flip of one frame, as
+            the track's): the shape registration cannot see an object
             turn about a near-symmetry axis (a mug's body) and would keep its yaw while the
             camera moves round it; 0: no checks (the default: with the segmenter and the
             votes, ``check_every: 5`` fixed one val sequence and broke two others, 18 val
             sequences of 30 frames at 640x480 3.3° -> 3.9°; docs/tracking.md, session 15).
-        check: which tracks are checked: ``"auto"`` (those started from the tracker's own
-            segmenter's masks, as ``vote``; with a detector's masks the checks changed nothing
-            on val but their cost, docs/tracking.md, session 15), ``"all"`` or ``"none"``.
+        check: which tracks are checked: ``"all"`` (the default, as before session 15),
+            ``"auto"`` (only those started from the tracker's own segmenter's masks, as
+            ``vote``: with a detector's masks v9's checks changed the val rows by 0.01° at
+            their cost, docs/tracking.md, session 13) or ``"none"``.
         check_max_deg: the disagreement (degrees; between the y axes for y-symmetric
             categories) that counts.
         check_count: disagreements in a row that trigger the re-estimate.
@@ -267,7 +269,7 @@ class TrackerConfig:
     min_height_m: float = TABLE_HEIGHT_M
     motion: str = "scene"
     check_every: int = 0
-    check: str = "auto"
+    check: str = "all"
     check_max_deg: float = 15.0
     check_count: int = 2
     check_score_margin: float = 0.05

@@ -186,10 +186,13 @@ class AlignConfig:
             the plane, instead of the registration's position along its axis (which slides
             along a cylinder's body; other shapes hold their position, and there the size an
             uncovered axis keeps is the less reliable: a tracked laptop lost 1.3 -> 2.4 cm on
-            val with them pinned too). Off by default (the full estimator starts each frame
-            from the network's position); on in the
-            :class:`~priorpose.estimator.PoseTracker`'s refiner (``floor_pin``), where the
-            slide accumulates from frame to frame (docs/tracking.md).
+            val with them pinned too). Only where the box is measured: ``measure: box``, an
+            object snapped upright, a search candidate kept (an input kept as it is is not
+            pinned); the shape scores are those of the registered pose, before the
+            measurement. Off by default (the full estimator starts each frame from the
+            network's position); on in the :class:`~priorpose.estimator.PoseTracker`'s
+            refiner (``floor_pin``), where the slide accumulates from frame to frame
+            (docs/tracking.md).
     """
 
     use_support_plane: bool = True
@@ -232,6 +235,9 @@ class AlignConfig:
         if self.registration not in ("free", "upright", "hybrid"):
             raise ConfigError(f"registration {self.registration!r} is not valid. Valid: "
                               "['free', 'upright', 'hybrid']")
+        for key in ("use_support_plane", "fit_scale", "measure_revolution_height", "floor_pin"):
+            if not isinstance(getattr(self, key), (bool, np.bool_)):
+                raise ConfigError(f"{key} must be true or false, got {getattr(self, key)!r}")
         if self.shape not in ("auto", "prior"):
             raise ConfigError(f"shape {self.shape!r} is not valid. Valid: ['auto', 'prior']")
         for key in ("n_local", "n_full", "workers"):
