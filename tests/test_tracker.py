@@ -466,15 +466,29 @@ def test_bench_tracking_writes_both_methods(tmp_path, capsys):
 
     cam = tmp_path / "cam.json"
     CAM.save(cam)
-    out = tmp_path / "bench.json"
+    out, rec = tmp_path / "bench.json", tmp_path / "records.jsonl"
     rc = main(["bench", "tracking", "--sequences", "1", "--frames", "2", "--intrinsics",
-               str(cam), "--min-pixels", "150", "--masks", "gt", "--out", str(out)])
+               str(cam), "--min-pixels", "150", "--masks", "gt", "--out", str(out),
+               "--seed", "4", "--records", str(rec)])
     assert rc == 0
     res = json.loads(out.read_text())
     assert res["frames"] == 2 and res["intrinsics"]["width"] == 320
     summary = res["results"]["gt"]["summary"]
     assert set(summary) == {"independent", "tracking"}
     assert summary["tracking"]["object_frames"] == summary["independent"]["object_frames"] > 0
+    # the records: one per object-frame and method, whose errors give the summary's means
+    rows = [json.loads(line) for line in rec.read_text().splitlines()]
+    n = int(summary["tracking"]["object_frames"])
+    assert len(rows) == 2 * n and {r["masks"] for r in rows} == {"gt"}
+    assert {r["scene_seed"] for r in rows} == {4} and {r["frame"] for r in rows} == {0, 1}
+    by = {(r["method"], r["frame"], r["object_id"]): r for r in rows}
+    both = [k for k in by if k[0] == "tracking" and by[k]["rotation_deg"] is not None
+            and by[("independent",) + k[1:]]["rotation_deg"] is not None]
+    for method in ("independent", "tracking"):
+        mean = np.mean([by[(method,) + k[1:]]["rotation_deg"] for k in both])
+        assert mean == pytest.approx(summary[method]["rotation_deg"])
+    assert {by[k]["mode"] for k in both} <= {"new", "tracked", "redetected"}
+    assert all(by[k]["track_id"] is not None for k in both)
     assert "tracking is" in capsys.readouterr().out
     assert main(["bench", "tracking", "--masks", "sam", "--out", str(out)]) == 1
     assert "valid sources are ['gt', 'segmenter']" in capsys.readouterr().err

@@ -135,10 +135,19 @@ def _run_tracking(args: argparse.Namespace) -> int:
         "tracker": {k: list(v) if isinstance(v, tuple) else v
                     for k, v in dataclasses.asdict(tracker).items()},
         "render_s": render_s, "results": {}}
+    records = Path(args.records) if args.records else None
+    if records is not None:
+        records.parent.mkdir(parents=True, exist_ok=True)
+        records.write_text("")
     for source in masks:
         res = compare_tracking(est, sequences, masks=source, tracker_config=tracker,
                                min_pixels=args.min_pixels)
         result["results"][source] = {"summary": res["summary"], "per_sequence": res["sequences"]}
+        if records is not None:
+            with records.open("a") as f:
+                for r in res["records"]:
+                    row = {"masks": source, "scene_seed": args.seed + r.sequence, **r.row()}
+                    f.write(json.dumps(row) + "\n")
         rows = [{"masks": source, "method": m, **v} for m, v in res["summary"].items()]
         print(_table(rows))
         ind, trk = res["summary"]["independent"], res["summary"]["tracking"]
@@ -290,4 +299,7 @@ def register(subparsers) -> None:
     k.add_argument("--config", default="default", help="estimator config or preset")
     k.add_argument("--track-set", action="append", default=[], metavar="KEY=VALUE",
                    help="a TrackerConfig field (repeatable), e.g. detect_every=3")
+    k.add_argument("--records", default=None, metavar="FILE.jsonl",
+                   help="also write every object-frame of both methods (JSON lines: masks, "
+                        "scene seed, frame, object, category, errors, track id and mode)")
     p.set_defaults(func=_run)

@@ -108,6 +108,16 @@ class ObjectFrame:
     track_id: int | None = None
     mode: str | None = None
 
+    def row(self) -> dict[str, Any]:
+        """The record as JSON-ready fields: which object-frame, its errors by the benchmark's
+        rule (``rotation_deg``, ``translation_cm``; None without an ok pose) and, for the
+        tracker, the track id and mode (``priorpose bench tracking --records``)."""
+        rot, trans = _errors(self) if self.rotation is not None else (None, None)
+        return {"method": self.method, "sequence": self.sequence, "frame": self.frame,
+                "object_id": self.object_id, "category": self.category,
+                "symmetric": bool(self.symmetric), "rotation_deg": rot,
+                "translation_cm": trans, "track_id": self.track_id, "mode": self.mode}
+
 
 def _match(outputs: list[tuple[np.ndarray, Any]], instance_mask: np.ndarray,
            ids: set[int]) -> dict[int, Any]:
