@@ -194,8 +194,9 @@ class TrackerConfig:
             sequences of 30 frames at 640x480 3.3° -> 3.9°; docs/tracking.md, session 15).
         check: which tracks are checked: ``"all"`` (the default, as before session 15),
             ``"auto"`` (only those started from the tracker's own segmenter's masks, as
-            ``vote``: with a detector's masks v9's checks changed the val rows by 0.01° at
-            their cost, docs/tracking.md, session 13) or ``"none"``.
+            ``vote``: with ground-truth masks ``check_every: 5`` changed the val rows by less
+            than 0.01 cm and 0.01° at their cost, docs/tracking.md, session 15) or
+            ``"none"``.
         check_max_deg: the disagreement (degrees; between the y axes for y-symmetric
             categories) that counts.
         check_count: disagreements in a row that trigger the re-estimate.
