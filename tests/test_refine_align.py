@@ -425,11 +425,10 @@ def test_floor_pin_keeps_a_body_of_revolution_whose_top_is_hidden_on_the_table(c
     gt = _gt_pose(obj)
     up = gt.rotation[:, 1]
     full = _batch(scene, obj)
-    frame, K = scene.frame, scene.frame.intrinsics
+    frame = scene.frame
     mask = full.detections[0].mask.copy()
     v, u = np.nonzero(mask)
-    z = frame.depth[v, u]
-    points = np.stack([(u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy, z], 1)
+    points = frame.intrinsics.backproject(u, v, frame.depth[v, u])
     top = (points - gt.translation) @ up > 0.1 * gt.size[1]
     mask[v[top], u[top]] = False
     batch = ObservationBatch(frame, [Detection(mask, category)], full.observations,

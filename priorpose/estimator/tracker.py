@@ -31,9 +31,9 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
    (one coarse step, then the finest), and the table plane is refitted from the carried one
    (:func:`~priorpose.refine.support_plane.refit_support_plane`) instead of searched for by
    RANSAC; a body of revolution standing on the table whose height the view does not cover
-   keeps the bottom of its box on the table (``floor_pin``). The other parameters (shape, up snapping,
-   box re-measurement, score) are those of the estimator's own ``align`` refiner when it has
-   one.
+   keeps the bottom of its box on the table (``floor_pin``). The other parameters (shape, up
+   snapping, box re-measurement, score) are those of the estimator's own ``align`` refiner
+   when it has one.
 4. **Re-detection**: a tracked object whose shape score (``extras["refine"]["fit_score_*"]``,
    the score the refiner ranks poses by, without the agreement term) falls below
    ``min_score`` or more than ``max_score_drop`` below the track's running mean, and a track

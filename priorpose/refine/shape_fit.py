@@ -477,9 +477,10 @@ class ShapeAligner:
                 below = -float(plane.height(t[None])[0]) / cos
                 if below <= lo[1] <= below + floor_gap_m:
                     lo[1] = floor = below
-        covered = (hi - lo >= 0.9 * size) & (hi - lo <= 1.5 * size)
-        covered &= np.isin(np.arange(3), axes)
+        extent = hi - lo
+        short = extent < 0.9 * size  # the view does not cover the axis
+        covered = ~short & (extent <= 1.5 * size) & np.isin(np.arange(3), axes)
         shift = np.where(covered, (lo + hi) / 2, 0.0)
-        if floor_pin and floor is not None and hi[1] - lo[1] < 0.9 * size[1]:
+        if floor_pin and floor is not None and short[1]:
             shift[1] = floor + size[1] / 2  # the bottom on the table, the size kept
-        return t + R @ shift, np.where(covered, hi - lo, size)
+        return t + R @ shift, np.where(covered, extent, size)
