@@ -11,6 +11,7 @@ from priorpose import CameraIntrinsics
 from priorpose.refine.support_plane import (
     SupportPlane,
     estimate_support_plane,
+    refit_plane,
     refit_support_plane,
 )
 from priorpose.synth import DepthNoise, render_scene, sample_scene
@@ -67,3 +68,28 @@ def test_a_moved_plane_keeps_the_heights_of_moved_points():
     p = rng.normal(size=(10, 3))
     np.testing.assert_allclose(plane.moved(R, t).height(p @ R.T + t), plane.height(p),
                                atol=1e-12)
+
+
+def test_refit_is_not_tilted_by_another_objects_foot_near_the_table():
+    """The refit's widest band (2 cm about the prediction) holds the table and the lowest 2 cm
+    of a neighbour's side: the first pass takes the plane most of the band holds (RANSAC), so
+    the neighbour's foot does not tilt the table (a least-squares pass on the band did, by
+    several degrees on a val can whose own foot was hidden, which tilted with it; session 16)."""
+    rng = np.random.default_rng(3)
+    # the table z = 0 seen from 0.6 m (plane normal towards the camera at z = +0.6)
+    xy = rng.uniform(-0.15, 0.15, size=(1500, 2))
+    table = np.c_[xy, rng.normal(0.0, 0.001, size=1500)]
+    # a neighbour's side wall x = 0.05..0.15, y = 0.06, up to 2 cm above the table
+    wall = np.c_[rng.uniform(0.05, 0.15, 900), np.full(900, 0.06), rng.uniform(0.0, 0.02, 900)]
+    pts = np.r_[table, wall] + np.array([0.0, 0.0, -0.6])  # the camera at the origin
+    true = SupportPlane(np.array([0.0, 0.0, 1.0]), 0.6, 1.0)
+    predicted = SupportPlane(true.normal, true.offset - 0.006, 1.0)  # 6 mm off
+    fit = refit_plane(pts, predicted, 0.003)
+    assert fit is not None
+    assert _angle_deg(fit.normal, true.normal) < 0.5  # least squares on the band: 1.0 deg
+    assert abs(fit.offset - true.offset) < 0.001
+    # a tilted prediction (the camera's motion mispredicted) is still brought onto the table
+    tilted = true.moved(Rotation.from_rotvec([np.radians(6.0), 0.0, 0.0]).as_matrix(),
+                        np.zeros(3))
+    fit = refit_plane(pts, tilted, 0.003)
+    assert fit is not None and _angle_deg(fit.normal, true.normal) < 0.5

@@ -352,6 +352,47 @@ def test_reclassify_relabels_a_track_the_classifier_now_labels_better(frames, es
         estimator.classify(frames[0].frame, _gt_dets(frames[0])[0], [])
 
 
+def _footless(rendered, oid: int) -> tuple[list[Detection], list[int]]:
+    """Ground-truth detections with the lower 45 % of object ``oid``'s mask rows removed: its
+    foot hidden (as behind another object), so no plane is found touching it."""
+    dets, ids = _gt_dets(rendered)
+    out = []
+    for det, i in zip(dets, ids):
+        mask = det.mask
+        if i == oid:
+            rows = np.nonzero(mask.any(axis=1))[0]
+            mask = mask.copy()
+            mask[rows[0] + int(0.55 * (rows[-1] - rows[0])):] = False
+        out.append(Detection(mask, det.category))
+    return out, ids
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_a_track_without_its_own_table_takes_its_neighbours(frames, estimator, shared):
+    """``shared_table``: the camera (object 2) seen without its foot gets no table of its own
+    (the search wants the object's lowest points on the plane); tracked, it takes the table of
+    the nearest track that has one, refitted on its own surroundings, and stays upright;
+    without, the registration tilts it frame by frame."""
+    tracker = PoseTracker(estimator, shared_table=shared)
+    tilts, planes = [], []
+    for f, rendered in enumerate(frames):
+        dets, ids = _footless(rendered, 2)
+        out = {o.detection: o for o in tracker.update(rendered.frame, dets)}
+        obj = out[ids.index(2)]
+        up_gt = rendered.objects[1].rotation[:, 1]
+        tilts.append(float(np.degrees(np.arccos(np.clip(obj.pose.rotation[:, 1] @ up_gt,
+                                                        -1.0, 1.0)))))
+        planes.append(bool(obj.pose.extras["refine"]["support_plane"]))
+        if f == 0:
+            assert obj.mode == "new" and not planes[0]  # no table touching it
+        else:
+            assert obj.mode == "tracked"
+    if shared:
+        assert all(planes[1:]) and max(tilts[1:]) < 0.3, (planes, tilts)
+    else:
+        assert not any(planes) and max(tilts[1:]) > 1.0, (planes, tilts)
+
+
 def test_bad_input_and_config_raise_typed_errors(frames, estimator):
     with pytest.raises(ConfigError, match=r"unknown key\(s\) \['detect_evry'\].*detect_every"):
         PoseTracker(estimator, {"detect_evry": 2})
@@ -365,6 +406,8 @@ def test_bad_input_and_config_raise_typed_errors(frames, estimator):
         TrackerConfig(measure_height="yes")
     with pytest.raises(ConfigError, match="floor_pin must be true or false"):
         TrackerConfig(floor_pin=1)
+    with pytest.raises(ConfigError, match="shared_table must be true or false"):
+        TrackerConfig(shared_table="on")
     # the tracker's refiner pins the tracked boxes to the table (AlignConfig.floor_pin)
     assert PoseTracker(estimator).refiner.config.floor_pin
     assert not PoseTracker(estimator, floor_pin=False).refiner.config.floor_pin

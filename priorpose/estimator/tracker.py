@@ -30,7 +30,8 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
    follows a small turn by itself), the registration runs at the distances ``icp_distances``
    (one coarse step, then the finest), and the table plane is refitted from the carried one
    (:func:`~priorpose.refine.support_plane.refit_support_plane`) instead of searched for by
-   RANSAC; a body of revolution standing on the table whose height the view does not cover
+   RANSAC (a track with no table of its own carries its nearest neighbour's,
+   ``shared_table``); a body of revolution standing on the table whose height the view does not cover
    keeps the bottom of its box on the table (``floor_pin``). The other parameters (shape, up
    snapping, box re-measurement, score) are those of the estimator's own ``align`` refiner
    when it has one.
@@ -167,6 +168,13 @@ class TrackerConfig:
             the bottom of its box on the table (:class:`~priorpose.refine.align.AlignConfig`'s
             ``floor_pin``); off, its position along its axis is the registration's, which
             slides along the body from frame to frame (session 15, docs/tracking.md).
+        shared_table: a tracked object with no table of its own (its foot hidden behind
+            another object when its track started, so no plane was found touching it) takes
+            the table of the nearest track that has one, carried into the frame by that
+            track's hypothesis, as the prediction its table refit starts from (the refit keeps
+            it only where its own surroundings hold that plane; one table under the scene);
+            off, its pose is not held upright by a table and its tilt drifts (session 16,
+            docs/tracking.md).
         min_score: re-detect a tracked object whose shape score is below this ...
         max_score_drop: ... or more than this below its running mean.
         score_momentum: weight of the past in that running mean (exponential, in [0, 1)).
@@ -261,6 +269,7 @@ class TrackerConfig:
     icp_distances: tuple[float, ...] = (0.08, 0.02)
     measure_height: bool = True
     floor_pin: bool = True
+    shared_table: bool = True
     min_score: float = 0.1
     max_score_drop: float = 0.2
     score_momentum: float = 0.7
@@ -325,7 +334,7 @@ class TrackerConfig:
             raise ConfigError(f"tracker icp_distances must be a list of positive distances, "
                               f"got {d!r}")
         object.__setattr__(self, "icp_distances", tuple(float(x) for x in d))
-        for key in ("reclassify", "measure_height", "floor_pin"):
+        for key in ("reclassify", "measure_height", "floor_pin", "shared_table"):
             if not isinstance(getattr(self, key), (bool, np.bool_)):
                 raise ConfigError(f"tracker {key} must be true or false, got "
                                   f"{getattr(self, key)!r}")
@@ -1004,7 +1013,7 @@ class PoseTracker:
         for i, own in owned.items():
             tr, hyp = tracks[i], hyps[tracks[i].id]
             pts = points[i]
-            plane = self._table_in_window(pts[around[i]], tr, hyp)
+            plane = self._table_in_window(pts[around[i]], tr, hyps)
             x0, y0, x1, y1 = wins[i]
             mask = np.zeros((frame.height, frame.width), dtype=bool)
             if plane is None and int(own.sum()) >= min_points:  # no carried table: search
@@ -1018,13 +1027,34 @@ class PoseTracker:
             out[tr.id] = (mask, plane, np.median(pts[own], axis=0))
         return out
 
-    def _table_in_window(self, pts: np.ndarray, tr: Track, hyp: ObjectPose
-                         ) -> SupportPlane | None:
-        """The table under a track, refitted from its carried plane on ``(N, 3)`` points of
-        its window outside its hypothesis box (the table around it), or None."""
-        if tr.plane is None:
+    def _carried_plane(self, tr: Track, hyps: dict[int, ObjectPose]) -> SupportPlane | None:
+        """The table under ``tr`` predicted in this frame (camera frame): its own plane moved
+        by its hypothesis (``hyps``: by track id); without one (``shared_table``) the plane
+        of the track nearest to it (last centres) among those found in the previous frame
+        with a plane, moved by that track's hypothesis; else None."""
+        if tr.plane is not None:
+            hyp = hyps[tr.id]
+            return tr.plane.moved(hyp.rotation, hyp.translation)
+        if not self.config.shared_table:
             return None
-        carried = tr.plane.moved(hyp.rotation, hyp.translation)
+        others = [o for o in self.tracks if o is not tr and o.plane is not None
+                  and o.last_frame == self.frame_index - 1 and o.id in hyps]
+        if not others:
+            return None
+        near = min(others, key=lambda o: float(np.linalg.norm(o.pose.translation
+                                                               - tr.pose.translation)))
+        h = hyps[near.id]
+        return near.plane.moved(h.rotation, h.translation)
+
+    def _table_in_window(self, pts: np.ndarray, tr: Track, hyps: dict[int, ObjectPose]
+                         ) -> SupportPlane | None:
+        """The table under a track, refitted from its carried plane
+        (:meth:`_carried_plane`) on ``(N, 3)`` points of its window outside its hypothesis
+        box (the table around it), or None."""
+        carried = self._carried_plane(tr, hyps)
+        if carried is None:
+            return None
+        hyp = hyps[tr.id]
         reach = 0.02
         near = pts[np.abs(pts @ carried.normal + carried.offset) < 2 * reach]
         return refit_plane(near, carried, plane_inlier_distance(float(hyp.translation[2])),
@@ -1057,10 +1087,8 @@ class PoseTracker:
         batch = ObservationBatch(frame, dets, obs, cats, [est.priors[c] for c in cats])
         planes = []
         for j in batch_items:
-            job, hyp = jobs[j], hyps[jobs[j].track.id]
-            carried = job.track.plane.moved(hyp.rotation, hyp.translation) \
-                if job.track.plane is not None else None
-            planes.append(job.plane or carried)
+            job = jobs[j]
+            planes.append(job.plane or self._carried_plane(job.track, hyps))
         inputs = [hyps[jobs[j].track.id] for j in batch_items]
         try:
             refined = self.refiner.refine(batch, [p.copy() for p in inputs], planes)

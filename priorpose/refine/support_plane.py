@@ -79,6 +79,10 @@ def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray,
     return around if len(around) >= 50 else None
 
 
+#: RANSAC draws of :func:`refit_plane`'s first pass (its band is mostly the table: 64 draws
+#: miss a triple of table points with a chance below 1e-3 where half the band is the table).
+_REFIT_DRAWS = 64
+
 #: Depth points less than this (m) above an object's support plane count as the table, not the
 #: object: the default of :class:`~priorpose.refine.align.AlignConfig`'s and
 #: :class:`~priorpose.estimator.TrackerConfig`'s ``min_height_m``.
@@ -166,17 +170,19 @@ def refit_support_plane(
     capture_m: float = 0.02,
     margin: float = 0.6,
     max_points: int = 4000,
-    min_inlier_ratio: float = 0.3,
+    min_inlier_ratio: float = 0.15,
     seed: int = 0,
 ) -> SupportPlane | None:
     """The plane the object stands on, refitted from a prediction instead of searched for.
 
     For a sequence: ``predicted`` is the last frame's plane carried into this frame (e.g. by
     the object's motion), off by what the camera moved since. The same surroundings as
-    :func:`estimate_support_plane` within ``max(capture_m, capture x its inlier distance)``
-    of ``predicted`` are fitted by least squares, then those within ``capture`` inlier
-    distances of that fit, then those within one. The plane is kept when it holds
-    ``min_inlier_ratio`` of the surroundings and the object lies on its camera side; unlike
+    :func:`estimate_support_plane` are refitted by :func:`refit_plane` (the plane most of
+    those within ``max(capture_m, capture x its inlier distance)`` of ``predicted`` hold,
+    then least squares on those within ``capture`` inlier distances of it, then within one).
+    The plane is kept when it holds ``min_inlier_ratio`` of the surroundings (15 %: the
+    prediction, not the search, says it is the table; an object whose foot is hidden behind
+    another has little table around it) and the object lies on its camera side; unlike
     the search, the object's lowest points need not touch it (the prediction says which plane
     it is, and the foot may be hidden in this view). None when a pass holds too few of the
     surroundings (then search with :func:`estimate_support_plane`).
@@ -195,7 +201,7 @@ def refit_support_plane(
         return None
     threshold = _inlier_threshold(object_points)
     fit = refit_plane(around, predicted, threshold, capture=capture, capture_m=capture_m,
-                      min_inlier_ratio=min_inlier_ratio)
+                      min_inlier_ratio=min_inlier_ratio, seed=seed)
     if fit is None:
         return None
     # the prediction says which plane it is: the object's foot may be hidden this time
@@ -204,22 +210,31 @@ def refit_support_plane(
 
 
 def refit_plane(points: np.ndarray, predicted: SupportPlane, threshold: float, *,
-                capture: float = 3.0, capture_m: float = 0.02, min_inlier_ratio: float = 0.3,
-                min_points: int = 50, max_points: int = 4000) -> SupportPlane | None:
-    """The plane near ``predicted`` in ``(N, 3)`` points (m): least squares on those within
-    ``max(capture_m, capture x threshold)`` of it, then on those within ``capture`` x
-    ``threshold`` of that fit, then within ``threshold``; oriented towards the camera (the
-    origin). None when a pass holds fewer than ``min_points`` or ``min_inlier_ratio`` of the
-    points. ``inlier_ratio`` of the result: the fraction within ``threshold``. At most
-    ``max_points`` of the points are used (every k-th: deterministic)."""
+                capture: float = 3.0, capture_m: float = 0.02, min_inlier_ratio: float = 0.15,
+                min_points: int = 50, max_points: int = 4000, seed: int = 0
+                ) -> SupportPlane | None:
+    """The plane near ``predicted`` in ``(N, 3)`` points (m): the plane holding the most of
+    those within ``max(capture_m, capture x threshold)`` of it (RANSAC, ``threshold``, 64
+    draws of the generator ``seed``: the band can hold the foot of another object standing
+    on the table, which a least-squares fit would tilt towards), then least squares on those
+    within ``capture`` x ``threshold`` of that fit, then within ``threshold``; oriented
+    towards the camera (the origin). None when a pass holds fewer than ``min_points`` or
+    ``min_inlier_ratio`` of the points. ``inlier_ratio`` of the result: the fraction within
+    ``threshold``. At most ``max_points`` of the points are used (every k-th)."""
     pts = np.asarray(points, dtype=np.float64)
     pts = pts[::max(1, -(-len(pts) // max_points))]
     normal, offset = np.asarray(predicted.normal, dtype=np.float64), float(predicted.offset)
-    for reach in (max(capture_m, capture * threshold), capture * threshold, threshold):
+    for k, reach in enumerate((max(capture_m, capture * threshold), capture * threshold,
+                               threshold)):
         near = np.abs(pts @ normal + offset) < reach
         if near.sum() < max(min_points, min_inlier_ratio * len(pts)):
             return None
-        normal, offset = least_squares_plane(pts[near])
+        fit = None
+        if k == 0:  # the widest band: the plane most of it holds, not another surface's foot
+            fit = fit_plane_ransac(pts[near], threshold, _REFIT_DRAWS,
+                                   np.random.default_rng(seed))
+        normal, offset = (fit.normal, fit.offset) if fit is not None else \
+            least_squares_plane(pts[near])
     if offset < 0:
         normal, offset = -normal, -offset
     return SupportPlane(normal, float(offset), float((np.abs(pts @ normal + offset)
