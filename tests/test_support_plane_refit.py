@@ -93,3 +93,8 @@ def test_refit_is_not_tilted_by_another_objects_foot_near_the_table():
                         np.zeros(3))
     fit = refit_plane(pts, tilted, 0.003)
     assert fit is not None and _angle_deg(fit.normal, true.normal) < 0.5
+    # where the neighbour's side outnumbers the table in the band, the plane most of it holds
+    # is that side, turned 90° from the prediction: the pass falls back to least squares
+    few = np.r_[table[:600], wall] + np.array([0.0, 0.0, -0.6])
+    fit = refit_plane(few, predicted, 0.003)
+    assert fit is not None and _angle_deg(fit.normal, true.normal) < 5.0

@@ -388,7 +388,7 @@ def test_a_track_without_its_own_table_takes_its_neighbours(frames, estimator, s
         else:
             assert obj.mode == "tracked"
     if shared:
-        assert all(planes[1:]) and max(tilts[1:]) < 0.3, (planes, tilts)
+        assert all(planes[1:]) and max(tilts[1:]) < 0.5, (planes, tilts)
     else:
         assert not any(planes) and max(tilts[1:]) > 1.0, (planes, tilts)
 

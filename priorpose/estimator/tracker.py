@@ -31,8 +31,8 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
    (one coarse step, then the finest), and the table plane is refitted from the carried one
    (:func:`~priorpose.refine.support_plane.refit_support_plane`) instead of searched for by
    RANSAC (a track with no table of its own carries its nearest neighbour's,
-   ``shared_table``); a body of revolution standing on the table whose height the view does not cover
-   keeps the bottom of its box on the table (``floor_pin``). The other parameters (shape, up
+   ``shared_table``); a body of revolution standing on the table whose height the view does
+   not cover keeps the bottom of its box on the table (``floor_pin``). The other parameters (shape, up
    snapping, box re-measurement, score) are those of the estimator's own ``align`` refiner
    when it has one.
 4. **Re-detection**: a tracked object whose shape score (``extras["refine"]["fit_score_*"]``,
@@ -1031,9 +1031,11 @@ class PoseTracker:
         """The table under ``tr`` predicted in this frame (camera frame): its own plane moved
         by its hypothesis (``hyps``: by track id); without one (``shared_table``) the plane
         of the track nearest to it (last centres) among those found in the previous frame
-        with a plane, moved by that track's hypothesis; else None."""
+        with a plane, moved by that track's hypothesis, where ``tr``'s hypothesis centre lies
+        above it by at most its box diagonal (an object standing on it, its foot hidden; not
+        one held above it or standing on something else); else None."""
+        hyp = hyps[tr.id]
         if tr.plane is not None:
-            hyp = hyps[tr.id]
             return tr.plane.moved(hyp.rotation, hyp.translation)
         if not self.config.shared_table:
             return None
@@ -1044,7 +1046,9 @@ class PoseTracker:
         near = min(others, key=lambda o: float(np.linalg.norm(o.pose.translation
                                                                - tr.pose.translation)))
         h = hyps[near.id]
-        return near.plane.moved(h.rotation, h.translation)
+        plane = near.plane.moved(h.rotation, h.translation)
+        above = float(plane.height(hyp.translation[None])[0])
+        return plane if 0.0 < above <= float(np.linalg.norm(hyp.size)) else None
 
     def _table_in_window(self, pts: np.ndarray, tr: Track, hyps: dict[int, ObjectPose]
                          ) -> SupportPlane | None:
@@ -1058,7 +1062,7 @@ class PoseTracker:
         reach = 0.02
         near = pts[np.abs(pts @ carried.normal + carried.offset) < 2 * reach]
         return refit_plane(near, carried, plane_inlier_distance(float(hyp.translation[2])),
-                           capture_m=reach)
+                           capture_m=reach, seed=self.estimator.config.seed)
 
     def _refine_tracked(self, frame: RGBDFrame, jobs: list[_Job], hyps: dict[int, ObjectPose]
                         ) -> tuple[list[ObjectPose], list[np.ndarray | None],

@@ -82,6 +82,11 @@ def _surroundings(frame: RGBDFrame, mask: np.ndarray, object_points: np.ndarray,
 #: RANSAC draws of :func:`refit_plane`'s first pass (its band is mostly the table: 64 draws
 #: miss a triple of table points with a chance below 1e-3 where half the band is the table).
 _REFIT_DRAWS = 64
+#: ... and the largest turn (cos of 25°) of that plane from the prediction: a plane turned
+#: further is another object's side (where it outnumbers the table in the band), and the pass
+#: falls back to least squares on the band (predictions are up to ~10° off on the first
+#: tracked frames, before the camera's motion is known).
+_REFIT_MAX_TURN_COS = float(np.cos(np.radians(25.0)))
 
 #: Depth points less than this (m) above an object's support plane count as the table, not the
 #: object: the default of :class:`~priorpose.refine.align.AlignConfig`'s and
@@ -216,7 +221,8 @@ def refit_plane(points: np.ndarray, predicted: SupportPlane, threshold: float, *
     """The plane near ``predicted`` in ``(N, 3)`` points (m): the plane holding the most of
     those within ``max(capture_m, capture x threshold)`` of it (RANSAC, ``threshold``, 64
     draws of the generator ``seed``: the band can hold the foot of another object standing
-    on the table, which a least-squares fit would tilt towards), then least squares on those
+    on the table, which a least-squares fit would tilt towards; least squares where that
+    plane is turned more than 25° from the prediction), then least squares on those
     within ``capture`` x ``threshold`` of that fit, then within ``threshold``; oriented
     towards the camera (the origin). None when a pass holds fewer than ``min_points`` or
     ``min_inlier_ratio`` of the points. ``inlier_ratio`` of the result: the fraction within
@@ -224,8 +230,8 @@ def refit_plane(points: np.ndarray, predicted: SupportPlane, threshold: float, *
     pts = np.asarray(points, dtype=np.float64)
     pts = pts[::max(1, -(-len(pts) // max_points))]
     normal, offset = np.asarray(predicted.normal, dtype=np.float64), float(predicted.offset)
-    for k, reach in enumerate((max(capture_m, capture * threshold), capture * threshold,
-                               threshold)):
+    reaches = (max(capture_m, capture * threshold), capture * threshold, threshold)
+    for k, reach in enumerate(reaches):
         near = np.abs(pts @ normal + offset) < reach
         if near.sum() < max(min_points, min_inlier_ratio * len(pts)):
             return None
@@ -233,6 +239,8 @@ def refit_plane(points: np.ndarray, predicted: SupportPlane, threshold: float, *
         if k == 0:  # the widest band: the plane most of it holds, not another surface's foot
             fit = fit_plane_ransac(pts[near], threshold, _REFIT_DRAWS,
                                    np.random.default_rng(seed))
+            if fit is not None and abs(float(fit.normal @ normal)) < _REFIT_MAX_TURN_COS:
+                fit = None  # a neighbour's side outnumbers the table in the band
         normal, offset = (fit.normal, fit.offset) if fit is not None else \
             least_squares_plane(pts[near])
     if offset < 0:
