@@ -32,9 +32,9 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
    (:func:`~priorpose.refine.support_plane.refit_support_plane`) instead of searched for by
    RANSAC (a track with no table of its own carries its nearest neighbour's,
    ``shared_table``); a body of revolution standing on the table whose height the view does
-   not cover keeps the bottom of its box on the table (``floor_pin``). The other parameters (shape, up
-   snapping, box re-measurement, score) are those of the estimator's own ``align`` refiner
-   when it has one.
+   not cover keeps the bottom of its box on the table (``floor_pin``). The other parameters
+   (shape, up snapping, box re-measurement, score) are those of the estimator's own
+   ``align`` refiner when it has one.
 4. **Re-detection**: a tracked object whose shape score (``extras["refine"]["fit_score_*"]``,
    the score the refiner ranks poses by, without the agreement term) falls below
    ``min_score`` or more than ``max_score_drop`` below the track's running mean, and a track
@@ -171,10 +171,11 @@ class TrackerConfig:
         shared_table: a tracked object with no table of its own (its foot hidden behind
             another object when its track started, so no plane was found touching it) takes
             the table of the nearest track that has one, carried into the frame by that
-            track's hypothesis, as the prediction its table refit starts from (the refit keeps
-            it only where its own surroundings hold that plane; one table under the scene);
-            off, its pose is not held upright by a table and its tilt drifts (session 16,
-            docs/tracking.md).
+            track's hypothesis, as the prediction its table refit starts from, where its own
+            hypothesis centre lies above that table by at most its box diagonal (the refit
+            keeps it only where its own surroundings hold that plane; one table under the
+            scene); off, its pose is not held upright by a table and its tilt drifts (session
+            16, docs/tracking.md).
         min_score: re-detect a tracked object whose shape score is below this ...
         max_score_drop: ... or more than this below its running mean.
         score_momentum: weight of the past in that running mean (exponential, in [0, 1)).
