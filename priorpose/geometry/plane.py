@@ -14,7 +14,7 @@ import numpy as np
 
 from priorpose.errors import InvalidInputError
 
-__all__ = ["PlaneFit", "fit_plane_ransac", "least_squares_plane"]
+__all__ = ["PlaneFit", "fit_plane_ransac", "least_squares_plane", "toward_origin"]
 
 
 class PlaneFit(NamedTuple):
@@ -29,6 +29,12 @@ class PlaneFit(NamedTuple):
     normal: np.ndarray
     offset: float
     inliers: np.ndarray
+
+
+def toward_origin(normal: np.ndarray, offset: float) -> tuple[np.ndarray, float]:
+    """The plane ``normal . p + offset = 0`` with its normal oriented towards the origin (the
+    camera: ``offset >= 0``, the origin on the positive side)."""
+    return (-normal, -float(offset)) if offset < 0 else (normal, float(offset))
 
 
 def least_squares_plane(points: np.ndarray) -> tuple[np.ndarray, float]:

@@ -13,7 +13,7 @@ import numpy as np
 from scipy.ndimage import binary_dilation
 
 from priorpose.core.frame import RGBDFrame, depth_is_valid, mask_window
-from priorpose.geometry.plane import fit_plane_ransac, least_squares_plane
+from priorpose.geometry.plane import fit_plane_ransac, least_squares_plane, toward_origin
 
 __all__ = ["SupportPlane", "estimate_support_plane", "refit_support_plane", "refit_plane",
            "plane_inlier_distance"]
@@ -113,8 +113,7 @@ def _supporting(normal: np.ndarray, offset: float, ratio: float, object_points: 
     with its lowest points on it)."""
     if ratio < min_inlier_ratio:
         return None
-    if offset < 0:  # orient towards the camera (the origin)
-        normal, offset = -normal, -offset
+    normal, offset = toward_origin(normal, offset)
     plane = SupportPlane(np.asarray(normal, dtype=np.float64), float(offset), float(ratio))
     heights = plane.height(object_points)
     top = float(np.percentile(heights, 98))
@@ -230,20 +229,21 @@ def refit_plane(points: np.ndarray, predicted: SupportPlane, threshold: float, *
     pts = np.asarray(points, dtype=np.float64)
     pts = pts[::max(1, -(-len(pts) // max_points))]
     normal, offset = np.asarray(predicted.normal, dtype=np.float64), float(predicted.offset)
-    reaches = (max(capture_m, capture * threshold), capture * threshold, threshold)
-    for k, reach in enumerate(reaches):
+    need = max(min_points, min_inlier_ratio * len(pts))
+    # the widest band: the plane most of it holds, not another surface's foot in it
+    band = pts[np.abs(pts @ normal + offset) < max(capture_m, capture * threshold)]
+    if len(band) < need:
+        return None
+    fit = fit_plane_ransac(band, threshold, _REFIT_DRAWS, np.random.default_rng(seed))
+    if fit is not None and abs(float(fit.normal @ normal)) >= _REFIT_MAX_TURN_COS:
+        normal, offset = fit.normal, fit.offset
+    else:  # none, or a neighbour's side that outnumbers the table in the band
+        normal, offset = least_squares_plane(band)
+    for reach in (capture * threshold, threshold):
         near = np.abs(pts @ normal + offset) < reach
-        if near.sum() < max(min_points, min_inlier_ratio * len(pts)):
+        if near.sum() < need:
             return None
-        fit = None
-        if k == 0:  # the widest band: the plane most of it holds, not another surface's foot
-            fit = fit_plane_ransac(pts[near], threshold, _REFIT_DRAWS,
-                                   np.random.default_rng(seed))
-            if fit is not None and abs(float(fit.normal @ normal)) < _REFIT_MAX_TURN_COS:
-                fit = None  # a neighbour's side outnumbers the table in the band
-        normal, offset = (fit.normal, fit.offset) if fit is not None else \
-            least_squares_plane(pts[near])
-    if offset < 0:
-        normal, offset = -normal, -offset
-    return SupportPlane(normal, float(offset), float((np.abs(pts @ normal + offset)
-                                                      < threshold).mean()))
+        normal, offset = least_squares_plane(pts[near])
+    normal, offset = toward_origin(normal, offset)
+    return SupportPlane(normal, offset, float((np.abs(pts @ normal + offset)
+                                               < threshold).mean()))

@@ -12,7 +12,7 @@ from priorpose.backends.base import Segmenter
 from priorpose.core.detection import Detection
 from priorpose.core.frame import RGBDFrame
 from priorpose.errors import ConfigError, InvalidInputError
-from priorpose.geometry.plane import fit_plane_ransac
+from priorpose.geometry.plane import fit_plane_ransac, toward_origin
 from priorpose.plugin.registry import BuildContext
 
 __all__ = ["TabletopSegmenter"]
@@ -114,9 +114,7 @@ class TabletopSegmenter(Segmenter):
             low = fit_plane_ransac(below, self.plane_threshold, 100, rng)
             if low is None:
                 break
-            m, e = low.normal, low.offset
-            if e < 0:
-                m, e = -m, -e
+            m, e = toward_origin(low.normal, low.offset)
             held = int((np.abs(pts @ m + e) < self.plane_threshold).sum())
             if (m @ n < np.cos(np.radians(self.max_step_turn_deg))
                     or held < self.min_step_share * largest):
@@ -138,9 +136,7 @@ class TabletopSegmenter(Segmenter):
         fit = fit_plane_ransac(sample, self.plane_threshold, 300, rng)
         if fit is None or fit.inliers.mean() < 0.05:
             return []
-        n, d = fit.normal, fit.offset
-        if d < 0:  # orient the normal towards the camera (origin on the positive side)
-            n, d = -n, -d
+        n, d = toward_origin(fit.normal, fit.offset)
         n, d = self._lowest_support(sample, n, d, int(fit.inliers.sum()), rng)
         height = pts @ n + d
         above = (height > self.min_height) & (height < self.max_height)
