@@ -32,12 +32,10 @@ from priorpose.errors import (
 from priorpose.estimator import (
     EstimatorConfig,
     PoseEstimator,
-    PoseTracker,
-    TrackedObject,
-    TrackerConfig,
     available_presets,
 )
 from priorpose.plugin import hookimpl
+from priorpose.tracking import PoseTracker, TrackedObject, TrackerConfig
 
 __version__ = "0.1.0"
 

@@ -84,5 +84,5 @@ class FrameSourceError(InvalidInputError):
 
 
 class TrackingError(InvalidInputError):
-    """A frame that does not fit a :class:`~priorpose.estimator.PoseTracker`'s tracks (another
+    """A frame that does not fit a :class:`~priorpose.tracking.PoseTracker`'s tracks (another
     camera: call ``reset()`` first)."""

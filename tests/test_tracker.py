@@ -1,8 +1,10 @@
 """``PoseTracker`` on a short rendered sequence (a camera circling a table): track ids stay
-stable, poses follow the ground truth, an object that is lost or whose hypothesis goes wrong
-is re-detected, the segmenter-free frames follow objects by their own masks; typed errors;
-``predict --frames --track``; the tracking benchmark's metrics; ``motion: scene`` (the camera
-from the objects): a turn-blind yaw kept in the world, a moved object, one object alone."""
+stable, poses follow the ground truth, an object hidden for a few frames keeps its id, a track
+turned wrong is corrected by the fresh hypothesis, the segmenter-free frames follow objects by
+their own masks, the category is filtered over the track; typed errors and the removed
+parameters' messages; ``predict --frames --track``; the tracking benchmark's metrics;
+``motion: scene`` (the camera from the objects): a turn the registration cannot see, a moved
+object, one object alone."""
 
 from __future__ import annotations
 
@@ -15,9 +17,10 @@ from scipy.spatial.transform import Rotation
 from priorpose import CameraIntrinsics, Detection, PoseEstimator, PoseTracker, TrackerConfig
 from priorpose.core.symmetry import is_y_symmetric
 from priorpose.errors import ConfigError, InvalidInputError, TrackingError
-from priorpose.eval.tracking import ObjectFrame, _summarise, compare_tracking
+from priorpose.eval.tracking import ObjectFrame, _summarise, compare_tracking, worst_sequence
 from priorpose.geometry import geodesic_angle_deg, y_axis_angle_deg
 from priorpose.synth import DepthNoise, orbit_camera_path, render_sequence, sample_scene
+from priorpose.tracking import REMOVED_PARAMETERS, fuse
 
 # a 320x240 CAMERA25-like camera: 4x cheaper, the objects still 2500-18000 pixels
 CAM = CameraIntrinsics(288.75, 288.75, 159.5, 119.5, 320, 240)
@@ -34,9 +37,9 @@ def frames():
 
 @pytest.fixture(scope="module")
 def estimator():
-    # the tracker's mechanisms on v9's poses, which these cases were built from (each case
-    # puts a track in a given state; another model's poses start it elsewhere)
-    return PoseEstimator.from_config("default", model="priorpose.cpu-small-v9")
+    # a named model, not the default: each case puts a track in a given state, and another
+    # model's poses would start it elsewhere
+    return PoseEstimator.from_config("default", model="priorpose.cpu-small-v10")
 
 
 def _gt_dets(rendered):
@@ -62,12 +65,13 @@ def test_track_ids_are_stable_and_poses_follow_the_ground_truth(frames, estimato
     tracker = PoseTracker(estimator)
     ids: dict[int, set[int]] = {}
     first: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    modes, rots = [], []
+    modes, rots, seen = [], [], []
     for f, rendered in enumerate(frames):
         dets, oids = _gt_dets(rendered)
         out = tracker.update(rendered.frame, dets)
         assert len(out) == len(dets) == 3
         for obj in out:
+            seen.append((f, obj))
             oid = oids[obj.detection]
             ids.setdefault(oid, set()).add(obj.track_id)
             assert obj.pose.extras["track"]["id"] == obj.track_id
@@ -88,12 +92,19 @@ def test_track_ids_are_stable_and_poses_follow_the_ground_truth(frames, estimato
     assert all(len(s) == 1 for s in ids.values())  # one track per object ...
     assert len(set.union(*ids.values())) == 3      # ... and one object per track
     assert set.union(*ids.values()) == {0, 1, 2}
-    # the network was skipped on (nearly) every frame after the first
-    assert all(m in ("tracked", "redetected") for m in modes)
+    # the prediction won (alone or fused with the fresh hypothesis) on (nearly) every frame
+    assert all(m in ("tracked", "fresh", "redetected") for m in modes)
     assert modes.count("tracked") >= 0.8 * len(modes)
     assert set(tracker.timings_ms) == {"segment", "track", "estimate", "total"}
-    # tracks of the caller's detections (confirm_with: auto would confirm them by the network)
-    assert not any(tr.segmented for tr in tracker.tracks)
+    assert not any(tr.segmented for tr in tracker.tracks)  # the caller's detections
+    # a fresh hypothesis on every second frame of each track (fresh_every: 2): frames 2, 4
+    fresh = [(f, o.pose.extras["track"]["fresh"]) for f, o in seen]
+    assert {f for f, info in fresh if info is not None} == {2, 4}
+    assert all(info["agreed"] for _, info in fresh if info is not None)
+    # the size is the track's mean: the same for a track whatever the frame's measurement
+    for tr in tracker.tracks:
+        assert tr.size_count == N_FRAMES
+        np.testing.assert_allclose(tr.pose.size, tr.size)
 
 
 @pytest.mark.parametrize("max_missed", [3, 1])
@@ -128,170 +139,70 @@ def test_a_lost_object_is_redetected_under_its_id_or_dropped(frames, estimator, 
     assert track_of[0] == track_of[1]
 
 
-def _camera_turned_on_frame_2(frames, tracker, deg: float):
-    """Track frames 0-1, turn the camera's track by ``deg`` about its up axis (a track gone
-    wrong), update on frame 2: ``(the camera's track, frame 2's objects, their object ids)``."""
-    for rendered in frames[:2]:
-        dets, _ = _gt_dets(rendered)
-        tracker.update(rendered.frame, dets)
-    camera = next(tr for tr in tracker.tracks if tr.category == "camera")
-    turn = Rotation.from_rotvec(camera.pose.rotation[:, 1] * np.radians(deg)).as_matrix()
-    camera.pose = camera.pose.replace(rotation=turn @ camera.pose.rotation)
-    camera.previous = None
-    if camera.world_rotation is not None:  # motion: scene: the hypothesis is the world pose
-        camera.world_rotation = tracker.scene["camera"][:3, :3].T @ camera.pose.rotation
-    dets, oids = _gt_dets(frames[2])
-    return camera, tracker.update(frames[2].frame, dets), oids
+def _turn_track(tracker, category: str, deg: float):
+    """Turn the track of ``category`` by ``deg`` about its up axis (a track gone wrong, or a
+    near-symmetric body whose turn the registration did not follow); returns the track."""
+    tr = next(t for t in tracker.tracks if t.category == category)
+    turn = Rotation.from_rotvec(tr.pose.rotation[:, 1] * np.radians(deg)).as_matrix()
+    tr.pose = tr.pose.replace(rotation=turn @ tr.pose.rotation)
+    tr.previous = None
+    return tr
 
 
-def test_a_wrong_hypothesis_drops_the_score_and_is_redetected(frames, estimator):
-    camera, out, oids = _camera_turned_on_frame_2(frames, PoseTracker(estimator), 120)
-    obj = next(o for o in out if o.track_id == camera.id)
-    assert obj.mode == "redetected"
-    rot, trans = _errors(frames[2], oids[obj.detection], obj.pose)
-    assert rot < 8.0 and trans < 2.0
-    # why, and the two poses' shape scores: the fresh estimate's is the higher one
-    re = obj.pose.extras["track"]["reestimate"]
-    assert re["reason"] == "score" and re["fresh_score"] > re["tracked_score"]
-    assert all(o.mode == "tracked" and o.pose.extras["track"]["reestimate"] is None
-               for o in out if o.track_id != camera.id)
+@pytest.fixture(scope="module")
+def mug_frames():
+    """A mug with its handle in view among bowls and a can (val scene 8), the camera circling
+    the table by 3° per frame."""
+    from priorpose.eval.tracking import render_benchmark_sequences
+
+    seq = render_benchmark_sequences(1, 5, 8, CAM, step_deg=3.0, split="val", nthreads=1)[0]
+    mug = next(o.instance_id for o in seq[0].objects if o.category == "mug")
+    assert seq[0].objects[mug - 1].handle_visible
+    return seq, mug
 
 
-def test_the_network_check_replaces_a_yaw_the_registration_kept(frames):
-    """A tracked pose off by 15 deg about the up axis (how a near-symmetric body drifts while
-    the camera circles it) that the registration keeps (a fine registration only, the score
-    triggers off): without checks it stays off; with ``check_every: 1`` the network alone
-    disagrees, and the full estimate replaces it. (With the default registration v9's
-    tracker turns this camera back by itself, and so does the refiner's flying-pixel filter
-    of the observed points: the case is built with the filter off.) The tracks here come from
-    the caller's detections: ``check: auto`` (the default) leaves them unchecked, ``all``
-    checks them."""
-    result = {}
-    unfiltered = PoseEstimator.from_config("default", model="priorpose.cpu-small-v9",
-                                           **{"refine.edge_tolerance": 0})
-    for check, which in ((0, "all"), (1, "auto"), (1, "all")):
-        tracker = PoseTracker(unfiltered, check_every=check, check=which, check_max_deg=6.0,
-                              check_count=1, icp_distances=[0.02, 0.01], min_score=-1e9,
-                              max_score_drop=1e9)
-        camera, out, oids = _camera_turned_on_frame_2(frames, tracker, 15)
-        obj = next(o for o in out if o.track_id == camera.id)
-        result[check, which] = (obj.mode, _errors(frames[2], oids[obj.detection], obj.pose),
-                                obj.pose.extras["track"]["reestimate"])
-    for key in ((0, "all"), (1, "auto")):
-        mode, (rot, _), _ = result[key]
-        assert mode == "tracked" and rot > 8.0, key
-    mode, (rot, trans), re = result[1, "all"]
-    assert mode == "redetected" and rot < 5.0 and trans < 2.0 and re["reason"] == "check"
-    with pytest.raises(ConfigError, match="check_every"):
-        PoseTracker(unfiltered, check_every=-1)
-    with pytest.raises(ConfigError, match=r"check 'some' is not valid. Valid: \['auto'"):
-        PoseTracker(unfiltered, check="some")
-
-
-def test_a_fresh_estimate_the_network_does_not_confirm_is_estimated_again(frames, estimator):
-    """A new track whose first full estimate was flipped (the camera turned by 180 deg about
-    its up axis, as a network flip of one frame leaves it; the score triggers are off, as
-    where the flipped shape fits as well): without confirmation the flip is carried on; with
-    ``confirm_frames: 1`` the network alone re-checks it on the next frame, disagrees, and
-    the full estimate of that frame replaces it; the tracks it confirms stay tracked."""
-    results = {}
-    for confirm in (0, 1, "estimator"):
-        tracker = PoseTracker(estimator, confirm_frames=int(bool(confirm)), min_score=-1e9,
-                              max_score_drop=1e9,
-                              confirm_with="estimator" if confirm == "estimator" else "network")
-        dets, _ = _gt_dets(frames[0])
-        tracker.update(frames[0].frame, dets)
-        camera = next(tr for tr in tracker.tracks if tr.category == "camera")
-        assert camera.estimated_frame == 0
-        flip = Rotation.from_rotvec(camera.pose.rotation[:, 1] * np.pi).as_matrix()
-        camera.pose = camera.pose.replace(rotation=flip @ camera.pose.rotation)
-        if camera.world_rotation is not None:  # motion: scene: the hypothesis is the world pose
-            camera.world_rotation = tracker.scene["camera"][:3, :3].T @ camera.pose.rotation
-        dets, oids = _gt_dets(frames[1])
-        out = tracker.update(frames[1].frame, dets)
-        obj = next(o for o in out if o.track_id == camera.id)
-        others = {o.mode for o in out if o.track_id != camera.id}
-        confirmed = {o.pose.extras["track"]["reestimate"]["reason"] for o in out
-                     if o.track_id != camera.id and o.pose.extras["track"]["reestimate"]}
-        results[confirm] = (obj.mode, _errors(frames[1], oids[obj.detection], obj.pose), others,
-                            camera.estimated_frame, obj.pose.extras["track"]["reestimate"],
-                            confirmed)
-    mode, (rot, _), _, _, _, _ = results[0]
-    assert mode == "tracked" and rot > 170.0  # the flip stays
-    for confirm in (1, "estimator"):
-        mode, (rot, trans), others, estimated, why, confirmed = results[confirm]
-        assert mode == "redetected" and estimated == 1 and rot < 8.0 and trans < 2.0
-        assert others == {"tracked"} and why["reason"] == "confirm"
-    # the network alone re-checks the others; the full estimator re-estimated them too and,
-    # agreeing with their tracked poses, left them tracked
-    assert results[1][5] == set() and results["estimator"][5] == {"confirm"}
-    with pytest.raises(ConfigError, match="confirm_frames"):
-        PoseTracker(estimator, confirm_frames=-1)
-    with pytest.raises(ConfigError, match="confirm_with"):
-        PoseTracker(estimator, confirm_with="vote")
-
-
-def test_a_disagreeing_confirmation_is_settled_by_the_next_estimate(frames, estimator):
-    """``vote_frames``: a confirming full estimate that disagrees with the tracked pose leaves
-    the loser of the shape score as the track's alternative, and the next frame's full
-    estimate settles it: agreeing with the tracked pose it ends the vote (tracked, reason
-    ``confirm``); a track whose alternative is the right pose while its tracked pose is
-    flipped is estimated again (not young, no score trigger) and the fresh estimate, agreeing
-    with the alternative, replaces the flip. Without votes the flip is carried on."""
-    def flipped(tracker):
-        camera = next(tr for tr in tracker.tracks if tr.category == "camera")
-        right = camera.pose
-        flip = Rotation.from_rotvec(right.rotation[:, 1] * np.pi).as_matrix()
-        camera.pose = right.replace(rotation=flip @ right.rotation)
-        if camera.world_rotation is not None:
-            camera.world_rotation = tracker.scene["camera"][:3, :3].T @ camera.pose.rotation
-        return camera, right
-
-    # (1) the flip on a young track: the fresh estimate wins on frame 1, the flip is kept as
-    # the alternative, and frame 2's estimate agrees with the tracked (right) pose
-    tracker = PoseTracker(estimator, vote_frames=1, vote="all", min_score=-1e9,
-                          max_score_drop=1e9)
-    tracker.update(frames[0].frame, _gt_dets(frames[0])[0])
-    camera, _ = flipped(tracker)
-    dets, oids = _gt_dets(frames[1])
-    obj = next(o for o in tracker.update(frames[1].frame, dets) if o.track_id == camera.id)
-    assert obj.mode == "redetected" and _errors(frames[1], oids[obj.detection], obj.pose)[0] < 8
-    assert camera.alternative is not None and camera.votes == 1
-    R_alt = obj.pose.rotation @ camera.alternative[0]  # the flip, carried with the track
-    assert geodesic_angle_deg(R_alt, obj.pose.rotation) > 170.0
-    dets, oids = _gt_dets(frames[2])
-    obj = next(o for o in tracker.update(frames[2].frame, dets) if o.track_id == camera.id)
-    assert obj.mode == "tracked" and obj.pose.extras["track"]["reestimate"]["reason"] == "confirm"
-    assert camera.alternative is None and camera.votes == 0
-    assert _errors(frames[2], oids[obj.detection], obj.pose)[0] < 8
-
-    # (2) a flipped tracked pose whose alternative is right, on a track that is not young
-    results = {}
-    for votes in (0, 1):
-        tracker = PoseTracker(estimator, vote_frames=votes, vote="all", min_score=-1e9,
-                              max_score_drop=1e9)
-        for f in (0, 1):
-            tracker.update(frames[f].frame, _gt_dets(frames[f])[0])
-        camera, right = flipped(tracker)
-        if votes:
-            R = camera.pose.rotation
-            camera.alternative = (R.T @ right.rotation, np.zeros(3))
-            camera.votes = 1
-        dets, oids = _gt_dets(frames[2])
-        obj = next(o for o in tracker.update(frames[2].frame, dets) if o.track_id == camera.id)
-        results[votes] = (obj.mode, _errors(frames[2], oids[obj.detection], obj.pose)[0],
-                          camera.alternative)
-    assert results[0][0] == "tracked" and results[0][1] > 170.0  # the flip stays
-    mode, rot, alternative = results[1]
-    assert mode == "redetected" and rot < 8.0 and alternative is None
-    with pytest.raises(ConfigError, match="vote_frames"):
-        PoseTracker(estimator, vote_frames=-1)
-    with pytest.raises(ConfigError, match="vote"):
-        PoseTracker(estimator, vote="sometimes")
+@pytest.mark.parametrize("case", ["camera 120", "mug 35"])
+def test_a_track_turned_wrong_is_corrected_by_the_fresh_hypothesis(frames, mug_frames,
+                                                                   estimator, case):
+    """A track turned about its up axis after frame 0 (120°: gone wrong; 35° of a mug: the
+    drift of a near-symmetric body whose turn the registration does not see) is right again
+    within two frames: the fresh hypothesis of frame 2 disagrees with it and wins on the
+    shape score (``fresh``), or the score fell and the full estimator took over."""
+    category, deg = case.split()
+    seq, oid = (frames, 2) if category == "camera" else mug_frames
+    tracker = PoseTracker(estimator)
+    errors, modes, infos = [], [], []
+    for f, rendered in enumerate(seq[:4]):
+        dets, oids = _gt_dets(rendered)
+        out = tracker.update(rendered.frame, dets)
+        obj = next(o for o in out if oids[o.detection] == oid)
+        errors.append(_errors(rendered, oid, obj.pose))
+        modes.append(obj.mode)
+        infos.append(obj.pose.extras["track"])
+        if f == 0:
+            _turn_track(tracker, category, float(deg))
+    assert all(rot < 8.0 and trans < 2.0 for rot, trans in errors[2:]), (errors, modes)
+    f = next(f for f in (1, 2) if modes[f] in ("fresh", "redetected"))
+    if modes[f] == "fresh":  # the two disagreed and the fresh one scored higher
+        fresh = infos[f]["fresh"]
+        assert f == 2 and not fresh["agreed"] and fresh["rotation_deg"] > 15.0
+        assert fresh["fresh_score"] > fresh["tracked_score"]
+    else:  # the turned pose scored too low: the full estimator took over
+        assert infos[f]["reestimate"]["reason"] == "score"
+    # without fresh hypotheses (fresh_every beyond the sequence) nothing corrects the mug
+    if category == "mug":
+        tracker = PoseTracker(estimator, fresh_every=100)
+        for f, rendered in enumerate(seq[:4]):
+            dets, oids = _gt_dets(rendered)
+            out = tracker.update(rendered.frame, dets)
+            if f == 0:
+                _turn_track(tracker, category, float(deg))
+        obj = next(o for o in out if oids[o.detection] == oid)
+        assert _errors(seq[3], oid, obj.pose)[0] > 15.0
 
 
 def test_without_detections_objects_follow_their_own_masks(frames, estimator):
-    tracker = PoseTracker(estimator, detect_every=3, confirm_with="auto")
+    tracker = PoseTracker(estimator, detect_every=3)
     track_of: dict[int, set[int]] = {}
     for f, rendered in enumerate(frames):
         out = tracker.update(rendered.frame)
@@ -309,10 +220,6 @@ def test_without_detections_objects_follow_their_own_masks(frames, estimator):
                 assert obj.mode == "tracked"
                 # the own mask is the object: most of it lies on the object
                 assert (rendered.instance_mask[obj.mask] == oid).mean() > 0.9
-            # tracks of the segmenter's masks are confirmed by the full estimator on their
-            # second frame (confirm_with: auto), which agrees here: they stay tracked
-            why = obj.pose.extras["track"]["reestimate"]
-            assert (why is not None and why["reason"] == "confirm") == (f == 1), (f, why)
             rot, trans = _errors(rendered, oid, obj.pose)
             assert trans < 3.0, (f, oid, trans)
         assert set(found) == {1, 2, 3}
@@ -320,40 +227,32 @@ def test_without_detections_objects_follow_their_own_masks(frames, estimator):
     assert all(tr.segmented for tr in tracker.tracks)
 
 
-def test_reclassify_relabels_a_track_the_classifier_now_labels_better(frames, estimator):
-    """``reclassify``: tracks of the segmenter's masks remember the classifier's score of
-    their label; on the next segmentation a track whose label was wrong with a low score
-    (set here: the bowl labelled a mug at 0.05) is labelled again, re-estimated as what the
-    classifier now says (reason ``category``) and right; one whose wrong label had a score
-    no later label beats (the camera labelled a mug at 1.01) keeps it, as every track does
-    without ``reclassify``."""
-    results = {}
-    for reclassify in (False, True):
-        tracker = PoseTracker(estimator, detect_every=1, reclassify=reclassify)
-        out = tracker.update(frames[0].frame)
-        by_oid = {_owner(frames[0], o.mask): tr for o in out for tr in tracker.tracks
-                  if tr.id == o.track_id}
-        assert all(0 < tr.category_score <= 1 for tr in tracker.tracks)
-        bowl, camera = by_oid[3], by_oid[2]
-        assert (bowl.category, camera.category) == ("bowl", "camera")
-        bowl.category, bowl.category_score = "mug", 0.05
-        camera.category, camera.category_score = "mug", 1.01
-        out = tracker.update(frames[1].frame)
-        got = {tr.id: (o.mode, o.pose.category, o.pose.extras["track"]["reestimate"],
-                       _errors(frames[1], _owner(frames[1], o.mask), o.pose))
-               for o in out for tr in tracker.tracks if tr.id == o.track_id}
-        results[reclassify] = (got[bowl.id], got[camera.id], bowl.category)
-        # a relabelled track's world pose starts again from this frame (it was the other
-        # category's box); the others go on
-        assert (bowl.world_samples == 1) == reclassify and camera.world_samples == 2
-    (_, cat, _, _), (_, cam_cat, _, _), bowl_cat = results[False]
-    assert cat == "mug" and cam_cat == "mug" and bowl_cat == "mug"  # labels stay as set
-    (mode, cat, why, (rot, trans)), (_, cam_cat, _, _), bowl_cat = results[True]
-    assert mode == "redetected" and why["reason"] == "category" and cat == bowl_cat == "bowl"
+def test_the_category_is_filtered_over_the_track(frames, estimator):
+    """Tracks of the segmenter's masks sum the classifier's scores of each label over their
+    frames; on the next segmentation a track whose wrong label has a low sum (set here: the
+    bowl labelled a mug at 0.05) takes what the classifier now says once its sum is higher,
+    is re-estimated as it (reason ``category``) and right; one whose wrong label has a sum no
+    single later label beats (the camera labelled a mug at 1.01) keeps it for now."""
+    tracker = PoseTracker(estimator, detect_every=1)
+    out = tracker.update(frames[0].frame)
+    by_oid = {_owner(frames[0], o.mask): tr for o in out for tr in tracker.tracks
+              if tr.id == o.track_id}
+    assert all(len(tr.category_scores) == 1 and 0 < tr.category_scores[tr.category] <= 1
+               for tr in tracker.tracks)
+    bowl, camera = by_oid[3], by_oid[2]
+    assert (bowl.category, camera.category) == ("bowl", "camera")
+    bowl.category, bowl.category_scores = "mug", {"mug": 0.05}
+    camera.category, camera.category_scores = "mug", {"mug": 1.01}
+    out = tracker.update(frames[1].frame)
+    got = {o.track_id: o for o in out}
+    obj = got[bowl.id]
+    assert obj.mode == "redetected" and obj.pose.category == bowl.category == "bowl"
+    assert obj.pose.extras["track"]["reestimate"]["reason"] == "category"
+    rot, trans = _errors(frames[1], _owner(frames[1], obj.mask), obj.pose)
     assert rot < 8.0 and trans < 2.0
-    assert cam_cat == "mug"
-    with pytest.raises(ConfigError, match="reclassify"):
-        PoseTracker(estimator, reclassify="yes")
+    assert set(bowl.category_scores) == {"mug", "bowl"}
+    assert got[camera.id].pose.category == camera.category == "mug"
+    assert camera.category_scores["camera"] < 1.01
     with pytest.raises(InvalidInputError, match="observations"):
         estimator.classify(frames[0].frame, _gt_dets(frames[0])[0], [])
 
@@ -373,13 +272,11 @@ def _footless(rendered, oid: int) -> tuple[list[Detection], list[int]]:
     return out, ids
 
 
-@pytest.mark.parametrize("shared", [True, False])
-def test_a_track_without_its_own_table_takes_its_neighbours(frames, estimator, shared):
-    """``shared_table``: the camera (object 2) seen without its foot gets no table of its own
-    (the search wants the object's lowest points on the plane); tracked, it takes the table of
-    the nearest track that has one, refitted on its own surroundings, and stays upright;
-    without, the registration tilts it frame by frame."""
-    tracker = PoseTracker(estimator, shared_table=shared)
+def test_a_track_without_its_own_table_takes_its_neighbours(frames, estimator):
+    """The camera (object 2) seen without its foot gets no table of its own (the search
+    wants the object's lowest points on the plane); tracked, it takes the table of the
+    nearest track that has one, refitted with the others' (one table), and stays upright."""
+    tracker = PoseTracker(estimator)
     tilts, planes = [], []
     for f, rendered in enumerate(frames):
         dets, ids = _footless(rendered, 2)
@@ -393,30 +290,27 @@ def test_a_track_without_its_own_table_takes_its_neighbours(frames, estimator, s
             assert obj.mode == "new" and not planes[0]  # no table touching it
         else:
             assert obj.mode == "tracked"
-    if shared:
-        assert all(planes[1:]) and max(tilts[1:]) < 0.5, (planes, tilts)
-    else:
-        assert not any(planes) and max(tilts[1:]) > 1.0, (planes, tilts)
+    assert all(planes[1:]) and max(tilts[1:]) < 0.5, (planes, tilts)
 
 
 def test_bad_input_and_config_raise_typed_errors(frames, estimator):
-    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['detect_evry'\].*detect_every"):
+    with pytest.raises(ConfigError, match=r"unknown tracker config key\(s\) \['detect_evry'\]"
+                                          r".*detect_every"):
         PoseTracker(estimator, {"detect_evry": 2})
     with pytest.raises(ConfigError, match="detect_every must be an integer >= 1"):
         TrackerConfig(detect_every=0)
+    with pytest.raises(ConfigError, match="fresh_every must be an integer >= 1"):
+        TrackerConfig(fresh_every=0)
     with pytest.raises(ConfigError, match=r"motion 'kalman' is not valid. Valid: \["):
         PoseTracker(estimator, motion="kalman")
-    with pytest.raises(ConfigError, match="smoothing must be in"):
-        TrackerConfig(smoothing=1.0)
-    with pytest.raises(ConfigError, match="measure_height must be true or false"):
-        TrackerConfig(measure_height="yes")
-    with pytest.raises(ConfigError, match="floor_pin must be true or false"):
-        TrackerConfig(floor_pin=1)
-    with pytest.raises(ConfigError, match="shared_table must be true or false"):
-        TrackerConfig(shared_table="on")
-    # the tracker's refiner pins the tracked boxes to the table (AlignConfig.floor_pin)
-    assert PoseTracker(estimator).refiner.config.floor_pin
-    assert not PoseTracker(estimator, floor_pin=False).refiner.config.floor_pin
+    with pytest.raises(ConfigError, match="constant_velocity was removed"):
+        TrackerConfig(motion="constant_velocity")
+    with pytest.raises(ConfigError, match="fresh_weight must be in"):
+        TrackerConfig(fresh_weight=1.5)
+    assert len([f for f in TrackerConfig.__dataclass_fields__]) <= 10
+    # the tracker's registration: one start, the foot pinned to the table
+    cfg = PoseTracker(estimator).refiner.config
+    assert cfg.floor_pin and cfg.n_local == 1 and cfg.measure_revolution_height
     with pytest.raises(InvalidInputError, match="needs a PoseEstimator"):
         PoseTracker("default")  # type: ignore[arg-type]
     tracker = PoseTracker(estimator)
@@ -438,6 +332,32 @@ def test_bad_input_and_config_raise_typed_errors(frames, estimator):
                            refiner=estimator.refiner)
     with pytest.raises(InvalidInputError, match="no segmenter"):
         PoseTracker(no_seg).update(frame)
+
+
+@pytest.mark.parametrize("name", sorted(REMOVED_PARAMETERS))
+def test_a_removed_parameter_names_its_successor(estimator, name):
+    """Each parameter of the earlier tracker gets an error that says what replaced it, from
+    every place a tracker config is read."""
+    successor = REMOVED_PARAMETERS[name]
+    for make in (lambda: TrackerConfig.from_dict({name: 1}),
+                 lambda: PoseTracker(estimator, **{name: 1})):
+        with pytest.raises(ConfigError) as err:
+            make()
+        assert f"{name!r} was removed (replaced by {successor})" in str(err.value)
+        assert "fresh_weight" in str(err.value)  # the valid ones are listed
+
+
+def test_fuse_moves_the_prediction_toward_the_fresh_hypothesis():
+    turn = Rotation.from_rotvec([0.0, 0.0, np.radians(20.0)]).as_matrix()
+    R, t = fuse(np.eye(3), np.zeros(3), turn, np.array([0.1, 0.0, 0.0]), 0.25)
+    assert geodesic_angle_deg(R, np.eye(3)) == pytest.approx(5.0)
+    np.testing.assert_allclose(t, [0.025, 0.0, 0.0])
+    # symmetric about y: a turn about y is no difference; only the axis moves
+    about_y = Rotation.from_rotvec([0.0, np.radians(90.0), 0.0]).as_matrix()
+    tilt = Rotation.from_rotvec([np.radians(8.0), 0.0, 0.0]).as_matrix()
+    R, _ = fuse(np.eye(3), np.zeros(3), tilt @ about_y, np.zeros(3), 0.5, symmetric=True)
+    assert y_axis_angle_deg(R, np.eye(3)) == pytest.approx(4.0, abs=1e-6)
+    assert geodesic_angle_deg(R, np.eye(3)) == pytest.approx(4.0, abs=1e-6)
 
 
 def test_predict_frames_track_writes_track_ids(frames, tmp_path, capsys):
@@ -536,12 +456,51 @@ def test_bench_tracking_writes_both_methods(tmp_path, capsys):
     for method in ("independent", "tracking"):
         mean = np.mean([by[(method,) + k[1:]]["rotation_deg"] for k in both])
         assert mean == pytest.approx(summary[method]["rotation_deg"])
-    assert {by[k]["mode"] for k in both} <= {"new", "tracked", "redetected"}
+    assert {by[k]["mode"] for k in both} <= {"new", "tracked", "fresh", "redetected"}
     assert all(by[k]["track_id"] is not None for k in both)
-    assert "tracking is" in capsys.readouterr().out
+    (seq,) = res["results"]["gt"]["per_sequence"]
+    assert (seq["scene_seed"], seq["orbit"]) == (4, 0) and res["results"]["gt"]["worst_sequence"] == 0
+    assert summary["tracking"]["id_switches"] == 0
+    printed = capsys.readouterr().out
+    assert "tracking is" in printed and "worst sequence: scene 4 orbit 0" in printed
     assert main(["bench", "tracking", "--masks", "sam", "--out", str(out)]) == 1
     assert "valid sources are ['gt', 'segmenter']" in capsys.readouterr().err
 
+
+
+def test_id_switches_and_the_worst_sequence_are_counted():
+    """An object whose track id changes (0, 0, gap, 1, 1, 2) has two switches; the worst
+    sequence is the one where tracking loses most 5°2cm, then rotation."""
+    from priorpose.eval.tracking import _id_switches
+
+    I = np.eye(3)
+    recs = [ObjectFrame("tracking", 0, f, 1, "mug", False, I, np.zeros(3), I, np.zeros(3),
+                        track_id=tid) for f, tid in [(0, 0), (1, 0), (3, 1), (4, 1), (5, 2)]]
+    recs.append(ObjectFrame("tracking", 0, 0, 2, "can", True, I, np.zeros(3), I, np.zeros(3),
+                            track_id=5))
+    assert _id_switches(recs) == 2
+    seq = [{"independent": {"5deg2cm": 0.9, "rotation_deg": 2.0},
+            "tracking": {"5deg2cm": 0.9, "rotation_deg": 3.0}},
+           {"independent": {"5deg2cm": 0.8, "rotation_deg": 2.0},
+            "tracking": {"5deg2cm": 0.7, "rotation_deg": 1.0}},
+           {"independent": {"5deg2cm": 0.8, "rotation_deg": 2.0},
+            "tracking": {"5deg2cm": 0.8, "rotation_deg": 2.5}}]
+    assert worst_sequence(seq) == 1 and worst_sequence(seq[::2]) == 0
+    assert worst_sequence([]) is None
+
+
+def test_benchmark_orbits_are_other_paths_round_the_same_scene():
+    from priorpose.eval.tracking import render_benchmark_sequences, sequence_labels
+
+    seqs = render_benchmark_sequences(1, 2, seed=4, intrinsics=CAM, orbits=2, noise=False)
+    assert sequence_labels(4, 1, 2) == [(4, 0), (4, 1)]
+    a, b = seqs[0][0].scene, seqs[1][0].scene
+    assert [o.category for o in a.objects] == [o.category for o in b.objects]
+    # the second orbit starts half way round: the camera is on the other side of the table
+    ca, cb = a.T_world_from_cam[:3, 3], b.T_world_from_cam[:3, 3]
+    assert np.linalg.norm(ca - cb) > 0.3
+    with pytest.raises(InvalidInputError, match="orbits"):
+        render_benchmark_sequences(1, 1, seed=4, intrinsics=CAM, orbits=0)
 
 
 def test_bench_tracking_with_a_depth_sensor(tmp_path, capsys):
@@ -573,6 +532,13 @@ def test_bench_tracking_with_a_depth_sensor(tmp_path, capsys):
 # -- motion: scene ----------------------------------------------------------------------------
 
 
+def _motion_error(rendered, before, T_now_from_before) -> tuple[float, float]:
+    """``(°, cm)``: an estimated frame-to-frame camera motion against the ground truth's."""
+    truth = np.linalg.inv(rendered.scene.T_world_from_cam) @ before.scene.T_world_from_cam
+    return (geodesic_angle_deg(T_now_from_before[:3, :3], truth[:3, :3]),
+            100 * float(np.linalg.norm(T_now_from_before[:3, 3] - truth[:3, 3])))
+
+
 def _camera_error(rendered, first, T_cam_from_world) -> tuple[float, float]:
     """``(°, cm)``: an estimated ``T_cam_from_world`` (world: the camera of frame ``first``)
     against the ground-truth motion of the camera since."""
@@ -581,44 +547,37 @@ def _camera_error(rendered, first, T_cam_from_world) -> tuple[float, float]:
             100 * float(np.linalg.norm(T_cam_from_world[:3, 3] - truth[:3, 3])))
 
 
-def test_scene_motion_keeps_the_world_yaw_the_registration_cannot_see():
+def test_scene_motion_follows_the_turn_the_registration_cannot_see(estimator):
     """A mug with its handle in view among bowls and a can (val scene 8), the camera circling
-    the table by 3°/frame: its tracked yaw drifts with the camera under ``motion: static``
-    (the registration of its body does not see the turn) and stays put under ``scene``.
-    Both with the registration that starts at the finer distance (the default before
-    session 11), which the drift was measured with; the coarser default start pulls part of
-    a drifted yaw back (static ends at ~8° here), so ``scene`` is checked with it too.
-    With v8's poses (``priorpose.cpu-small-v8``, registered): v9's first estimate of this mug
-    is one the static registration happens to keep within 5° for these 6 frames, so it does
-    not show the drift; the mechanism does not depend on the model."""
+    the table by 3°/frame, without fresh hypotheses (``fresh_every`` beyond the sequence: the
+    motion model alone): under ``motion: static`` the mug's tracked yaw stays behind the
+    camera's turn (the registration of its body does not see it); under ``scene`` the
+    camera's motion, fitted to the objects' centres, turns the prediction with it."""
     from priorpose.eval.tracking import render_benchmark_sequences
-
-    estimator = PoseEstimator.from_config("default", model="priorpose.cpu-small-v8")
 
     seq = render_benchmark_sequences(1, 6, 8, CAM, step_deg=3.0, split="val", nthreads=1)[0]
     mug = next(o.instance_id for o in seq[0].objects if o.category == "mug")
-    assert seq[0].objects[mug - 1].handle_visible
-    fine = {"icp_distances": (0.04, 0.02)}
-    runs = {"static": {"motion": "static", **fine}, "scene": {"motion": "scene", **fine},
-            "scene, defaults": {}}
     errors = {}
-    for name, overrides in runs.items():
-        tracker = PoseTracker(estimator, **overrides)
-        errors[name] = []
+    for motion in ("static", "scene"):
+        tracker = PoseTracker(estimator, motion=motion, fresh_every=100)
+        errors[motion] = []
         for f, rendered in enumerate(seq):
             dets, oids = _gt_dets(rendered)
             out = tracker.update(rendered.frame, dets)
             obj = next(o for o in out if oids[o.detection] == mug)
-            errors[name].append(_errors(rendered, mug, obj.pose)[0])
-            if name != "static" and f > 0:  # the camera from the objects' centres
+            errors[motion].append(_errors(rendered, mug, obj.pose)[0])
+            if motion == "scene" and f > 0:  # the camera from the objects' centres
                 assert tracker.scene["estimated"] and tracker.scene["outliers"] == []
+                rot, trans = _motion_error(rendered, seq[f - 1], tracker.scene["motion"])
+                assert rot < 1.0 and trans < 1.0, (f, rot, trans)
                 rot, trans = _camera_error(rendered, seq[0], tracker.scene["camera"])
                 assert rot < 2.5 and trans < 1.5, (f, rot, trans)
-    assert errors["static"][-1] > 12.0, errors  # drifted with the camera (15° circled)
-    # frame 1's hypothesis is frame 0's pose (no camera motion known yet); from frame 2 on
-    # the camera's motion is predicted
-    assert max(errors["scene"][2:]) < 5.0, errors
-    assert max(errors["scene, defaults"][2:]) < 5.0, errors
+            if motion == "static":
+                assert tracker.scene == {}
+    # frame 1's prediction is frame 0's pose (no motion known yet); from frame 2 on the
+    # camera's motion moves it (v10: static 3.3° on average there, scene 1.8°)
+    assert max(errors["scene"][2:]) < 6.0, errors
+    assert np.mean(errors["scene"][2:]) < np.mean(errors["static"][2:]) - 1.0, errors
 
 
 @pytest.fixture(scope="module")
@@ -636,14 +595,12 @@ def moved_frames():
             + render_sequence(moved, path[3:], DepthNoise(), nthreads=1))
 
 
-@pytest.mark.parametrize("gate", [0.02, 1.0])
 def test_scene_motion_an_object_moved_by_hand_does_not_move_the_camera(moved_frames,
-                                                                       estimator, gate):
-    """The pushed bowl does not fit the camera the other two give: it is an outlier in the
-    frame it moved (re-anchored there, an inlier again after), and the camera, the bottle and
-    the camera (object) stay right. Without the residual gate (``gate`` 1 m) the push moves
-    the estimated camera."""
-    tracker = PoseTracker(estimator, motion="scene", scene_max_residual_m=gate)
+                                                                       estimator):
+    """The pushed bowl does not fit the camera motion the other two give: it is an outlier
+    in the frame it moved (an inlier again after), and the camera's motion, the bottle and
+    the camera (object) stay right."""
+    tracker = PoseTracker(estimator, motion="scene")
     bowl = next(o.instance_id for o in moved_frames[0].objects if o.category == "bowl")
     for f, rendered in enumerate(moved_frames):
         dets, oids = _gt_dets(rendered)
@@ -652,23 +609,21 @@ def test_scene_motion_an_object_moved_by_hand_does_not_move_the_camera(moved_fra
         if f == 0:
             continue
         bowl_track = next(o.track_id for o in out if oids[o.detection] == bowl)
-        rot, trans = _camera_error(rendered, moved_frames[0], tracker.scene["camera"])
-        if gate > 0.5:
-            if f == 3:
-                assert tracker.scene["outliers"] == [] and rot + 2 * trans > 3.0, (rot, trans)
-            continue
+        rot, trans = _motion_error(rendered, moved_frames[f - 1], tracker.scene["motion"])
         assert tracker.scene["estimated"]
         assert tracker.scene["outliers"] == ([bowl_track] if f == 3 else []), f
         assert tracker.scene["objects"] == (2 if f == 3 else 3)
-        assert rot < 2.5 and trans < 1.5, (f, rot, trans)  # no gate: 5.4° / 2.6 cm
+        # two objects left to fit on the frame of the push: a less certain motion
+        max_rot, max_trans = (4.0, 2.0) if f == 3 else (1.5, 1.0)
+        assert rot < max_rot and trans < max_trans, (f, rot, trans)
         for obj in out:
             rot, trans = _errors(rendered, oids[obj.detection], obj.pose)
             assert rot < 8.0 and trans < 2.0, (f, oids[obj.detection], rot, trans)
 
 
 def test_scene_motion_falls_back_to_static_with_one_object(estimator):
-    """One object cannot fix the camera: every frame is predicted, then a new world, and the
-    poses are those of ``motion: static``, to the bit."""
+    """One object cannot fix the camera's motion: no frame has one, and the poses are those of
+    ``motion: static``, to the bit."""
     scene = sample_scene(3, CAM, split="test", n_objects=1, n_distractors=0)
     seq = render_sequence(scene, orbit_camera_path(scene, 5, step_deg=2.0), DepthNoise(),
                           nthreads=1)
@@ -676,16 +631,16 @@ def test_scene_motion_falls_back_to_static_with_one_object(estimator):
     for motion in ("static", "scene"):
         tracker = PoseTracker(estimator, motion=motion)
         poses[motion] = []
-        for f, rendered in enumerate(seq):
+        for rendered in seq:
             dets, _ = _gt_dets(rendered)
             out = tracker.update(rendered.frame, dets)
             assert len(out) == 1
             poses[motion].append(out[0].pose)
             if motion == "scene":
                 assert not tracker.scene["estimated"] and tracker.scene["objects"] == 0
-                assert tracker.scene["new_world"] == (f in (0, 4))  # 3 frames predicted
-                assert tracker.scene["coasting"] == (0 if f in (0, 4) else f)
+                assert tracker.scene["coasting"] == 0
+                np.testing.assert_array_equal(tracker.scene["camera"], np.eye(4))
     for a, b in zip(poses["static"], poses["scene"]):
         assert np.array_equal(a.rotation, b.rotation)
         assert np.array_equal(a.translation, b.translation)
-    assert [p.extras["track"]["mode"] for p in poses["scene"]] == ["new"] + ["tracked"] * 4
+    assert [p.extras["track"]["mode"] for p in poses["scene"]][0] == "new"

@@ -74,14 +74,14 @@ def test_config_dataclasses_are_read_by_one_helper():
 
 def test_exponent_floats_are_numbers_in_every_config_reader(tmp_path):
     """YAML 1.1 reads ``3e-4`` (no dot) as a string; a tracker or estimator field checked as
-    a number then refused ``--set min_score=-1e9``. Every reader takes it as a float."""
+    a number then refused ``--set agree_deg=1e1``. Every reader takes it as a float."""
     from priorpose.cli.bench_cmd import _tracker_overrides
     from priorpose.cli.eval_cmd import parse_overrides
     from priorpose.estimator import load_config
-    from priorpose.estimator.tracker import TrackerConfig
+    from priorpose.tracking import TrackerConfig
 
     assert apply_overrides({}, ["train.lr=3e-4"]) == {"train": {"lr": 3e-4}}
-    assert TrackerConfig.from_dict(_tracker_overrides(["min_score=-1e9"])).min_score == -1e9
+    assert TrackerConfig.from_dict(_tracker_overrides(["agree_deg=1e1"])).agree_deg == 10.0
     assert parse_overrides(["refine.score_distance=4e-2"]) == {"refine.score_distance": 0.04}
     path = tmp_path / "est.yaml"
     path.write_text("model: priorpose.cpu-small-v9\nrefine: {name: align, score_distance: 4e-2}\n")

@@ -27,14 +27,16 @@ tables end to end.
   (:func:`priorpose.deploy.bench_runtimes`; it exports the ONNX graphs it needs first)::
 
       OMP_NUM_THREADS=2 priorpose bench runtime --threads 2 --batches 1,8 --repeats 20
-- ``tracking``: :class:`~priorpose.estimator.PoseTracker` against independent per-frame
-  predictions on rendered sequences (a camera circling a table, ``--sequences`` x
-  ``--frames``, SynthNOCS test split, scene seeds from ``--seed``), on the same frames,
-  interleaved: mean rotation and translation error, 5deg2cm / 10deg5cm, frame-to-frame jitter
-  and ms per frame, with ground-truth masks and/or the segmenter (``--masks gt,segmenter``)
+- ``tracking``: :class:`~priorpose.tracking.PoseTracker` against independent per-frame
+  predictions on rendered sequences (a camera circling a table: ``--sequences`` scenes, 10
+  by default, scene seeds from ``--seed``, ``--orbits`` camera paths each, ``--frames``
+  frames, 20 by default; SynthNOCS ``--split``), on the same frames, interleaved, pooled over
+  the sequences: mean rotation and translation error, 5deg2cm / 10deg5cm, frame-to-frame
+  jitter, id switches and ms per frame, with ground-truth masks and/or the segmenter
+  (``--masks gt,segmenter``); one row per sequence and the worst sequence
   (:mod:`priorpose.eval.tracking`)::
 
-      priorpose bench tracking --sequences 3 --frames 30 --masks gt,segmenter
+      priorpose bench tracking --split val --seed 300 --sequences 10 --orbits 3
 
 - ``robustness``: SynthNOCS-C, each ``--presets`` estimator (default
   ``priorpose,default,geometric``) on the first ``--frames`` SynthNOCS test frames (default
@@ -118,8 +120,15 @@ def _run_tracking(args: argparse.Namespace) -> int:
 
     from priorpose.core.camera import CameraIntrinsics
     from priorpose.errors import InvalidInputError
-    from priorpose.estimator import PoseEstimator, TrackerConfig
-    from priorpose.eval.tracking import MASK_SOURCES, compare_tracking, render_benchmark_sequences
+    from priorpose.estimator import PoseEstimator
+    from priorpose.eval.tracking import (
+        MASK_SOURCES,
+        compare_tracking,
+        render_benchmark_sequences,
+        sequence_labels,
+        worst_sequence,
+    )
+    from priorpose.tracking import TrackerConfig
 
     torch.set_num_threads(args.threads)
     masks = [m.strip() for m in args.masks.split(",") if m.strip()]
@@ -130,18 +139,19 @@ def _run_tracking(args: argparse.Namespace) -> int:
     from priorpose.synth.sensors import describe_sensor, sensor_from_args
 
     sensor = sensor_from_args(args.sensor, args.sensor_set)
-    n_frames = 30 if args.frames is None else args.frames
+    n_frames = 20 if args.frames is None else args.frames
     intrinsics = CameraIntrinsics.from_spec(args.intrinsics)
     t0 = time.perf_counter()
     sequences = render_benchmark_sequences(args.sequences, n_frames, seed=args.seed,
                                            intrinsics=intrinsics, step_deg=args.step_deg,
-                                           split=args.split, sensor=sensor)
+                                           split=args.split, sensor=sensor, orbits=args.orbits)
+    labels = sequence_labels(args.seed, args.sequences, args.orbits)
     render_s = time.perf_counter() - t0
     est = PoseEstimator.from_config(args.config)
     result: dict[str, Any] = {
         "config": args.config, "threads": args.threads, "torch": torch.__version__,
-        "sequences": args.sequences, "frames": n_frames, "seed": args.seed,
-        "split": args.split,
+        "sequences": args.sequences, "orbits": args.orbits, "frames": n_frames,
+        "seed": args.seed, "split": args.split,
         "step_deg": args.step_deg, "intrinsics": dataclasses.asdict(intrinsics),
         "min_pixels": args.min_pixels,
         "sensor": describe_sensor(sensor),
@@ -155,22 +165,49 @@ def _run_tracking(args: argparse.Namespace) -> int:
     for source in masks:
         res = compare_tracking(est, sequences, masks=source, tracker_config=tracker,
                                min_pixels=args.min_pixels)
-        result["results"][source] = {"summary": res["summary"], "per_sequence": res["sequences"]}
+        worst = worst_sequence(res["sequences"])
+        per_seq = [{"scene_seed": labels[i][0], "orbit": labels[i][1], **v}
+                   for i, v in enumerate(res["sequences"])]
+        result["results"][source] = {"summary": res["summary"], "per_sequence": per_seq,
+                                     "worst_sequence": worst}
         if records is not None:
             with records.open("a") as f:
                 for r in res["records"]:
-                    row = {"masks": source, "scene_seed": args.seed + r.sequence, **r.row()}
+                    seed, orbit = labels[r.sequence]
+                    row = {"masks": source, "scene_seed": seed, "orbit": orbit, **r.row()}
                     f.write(json.dumps(row) + "\n")
+        print(_table(_sequence_rows(source, per_seq)))
         rows = [{"masks": source, "method": m, **v} for m, v in res["summary"].items()]
         print(_table(rows))
         ind, trk = res["summary"]["independent"], res["summary"]["tracking"]
         print(f"  {source}: tracking is {ind['ms_per_frame'] / trk['ms_per_frame']:.2f}x "
-              "faster per frame")
+              f"faster per frame; {int(trk['id_switches'])} id switches")
+        if worst is not None:
+            w = per_seq[worst]
+            print(f"  {source}: worst sequence: scene {w['scene_seed']} orbit {w['orbit']}: "
+                  f"5deg2cm {100 * w['independent']['5deg2cm']:.1f} -> "
+                  f"{100 * w['tracking']['5deg2cm']:.1f}, rotation "
+                  f"{w['independent']['rotation_deg']:.2f} -> "
+                  f"{w['tracking']['rotation_deg']:.2f} deg")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     print(f"wrote {out}")
     return 0
+
+
+def _sequence_rows(source: str, per_seq: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One printed row per sequence: independent and tracking side by side."""
+    rows = []
+    for v in per_seq:
+        ind, trk = v["independent"], v["tracking"]
+        rows.append({"masks": source, "scene": v["scene_seed"], "orbit": v["orbit"],
+                     "ind_rot_deg": ind["rotation_deg"], "ind_trans_cm": ind["translation_cm"],
+                     "ind_5deg2cm": 100 * ind["5deg2cm"], "trk_rot_deg": trk["rotation_deg"],
+                     "trk_trans_cm": trk["translation_cm"],
+                     "trk_5deg2cm": 100 * trk["5deg2cm"],
+                     "id_switches": int(trk["id_switches"])})
+    return rows
 
 
 def _comma(text: str | None) -> list[str] | None:
@@ -361,9 +398,12 @@ def register(subparsers) -> None:
                         "(tracking): choose settings on val, report on test")
     r.add_argument("--n-seeds", type=int, default=10, help="point samples per object")
     k = p.add_argument_group("tracking")
-    k.add_argument("--sequences", type=int, default=3, help="rendered sequences")
+    k.add_argument("--sequences", type=int, default=10,
+                   help="rendered scenes (scene seeds --seed, --seed + 1, ...), pooled")
+    k.add_argument("--orbits", type=int, default=1,
+                   help="camera paths per scene, starting 360/N degrees apart")
     k.add_argument("--frames", type=int, default=None,
-                   help="frames per sequence (tracking, default 30) or SynthNOCS test frames "
+                   help="frames per sequence (tracking, default 20) or SynthNOCS test frames "
                         "(robustness, default 30)")
     k.add_argument("--seed", type=int, default=0,
                    help="scene seed of the first sequence (tracking) or the corruptions' "

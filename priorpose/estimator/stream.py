@@ -20,7 +20,7 @@ Record of one frame (keys in this order)::
                      NOCS to camera), translation_m, size_m, extras (backend_ms, ...)
     timings_ms       read, segment, predict, total (wall time of this frame)
 
-With a :class:`~priorpose.estimator.PoseTracker` (``predict --frames ... --track``) the
+With a :class:`~priorpose.tracking.PoseTracker` (``predict --frames ... --track``) the
 objects are the tracker's (:meth:`PoseTracker.update`), by track id: each has ``track_id``
 (None for a detection whose pose is not ok) and ``track_mode`` (``new``, ``tracked``,
 ``redetected``, ``untracked``) after ``detection_score``; ``detection`` is null for an object
@@ -38,8 +38,8 @@ from typing import Any
 
 from priorpose.core.detection import Detection
 from priorpose.estimator.estimator import PoseEstimator
-from priorpose.estimator.tracker import PoseTracker, TrackedObject
 from priorpose.sources.base import FrameSource, TimedFrame
+from priorpose.tracking import PoseTracker, TrackedObject
 
 __all__ = ["predict_frames"]
 

@@ -5,7 +5,7 @@ Both run on the same frames of sequences rendered by :func:`~priorpose.synth.ren
 that a change in the machine's load touches both alike:
 
 - **independent**: ``estimator.predict`` on every frame;
-- **tracking**: :meth:`PoseTracker.update <priorpose.estimator.PoseTracker.update>` on every
+- **tracking**: :meth:`PoseTracker.update <priorpose.tracking.PoseTracker.update>` on every
   frame.
 
 Masks (``masks``): ``"gt"`` gives both the ground-truth masks with their categories (an
@@ -30,6 +30,8 @@ in a frame ("object-frames"):
   ``G_f``; both frames of a pair count as symmetric when one does: a mug whose handle comes
   into view), for translation ``||(t_f - g_f) - (t_{f-1} - g_{f-1})||``. A pose that follows the
   ground truth with a constant offset has zero jitter;
+- ``id_switches`` (tracking): over each object's frames with a pose, how often its track id
+  changed from the frame before;
 - ``ms_per_frame``: wall time per frame (segmentation included where it runs), mean over all
   frames and over frames after the first (``ms_per_frame_after_first``: the tracker's first
   frame is a full estimate).
@@ -54,7 +56,8 @@ from priorpose.geometry import closest_rotation_about_y, geodesic_angle_deg
 if TYPE_CHECKING:
     from priorpose.synth.sensors import DepthSensor
 
-__all__ = ["MASK_SOURCES", "render_benchmark_sequences", "compare_tracking", "ObjectFrame"]
+__all__ = ["MASK_SOURCES", "render_benchmark_sequences", "sequence_labels", "compare_tracking",
+           "ObjectFrame", "worst_sequence"]
 
 #: Where the masks of :func:`compare_tracking` come from.
 MASK_SOURCES = ("gt", "segmenter")
@@ -73,10 +76,13 @@ def render_benchmark_sequences(
     nthreads: int = 0,
     split: str = "test",
     sensor: DepthSensor | None = None,
+    orbits: int = 1,
 ) -> list[list[Any]]:
-    """``n_sequences`` rendered sequences of a SynthNOCS split (scene seeds ``seed``,
-    ``seed + 1``, ...): a camera circling the table by ``step_deg`` per frame
-    (:func:`~priorpose.synth.orbit_camera_path`), the default depth noise when ``noise``.
+    """``n_sequences x orbits`` rendered sequences of a SynthNOCS split: for each scene seed
+    ``seed``, ``seed + 1``, ... (``n_sequences`` of them), ``orbits`` camera paths circling the
+    table by ``step_deg`` per frame from starts ``360° / orbits`` apart
+    (:func:`~priorpose.synth.orbit_camera_path`, ``start_deg``), the default depth noise when
+    ``noise``. Ordered by scene, then orbit (:func:`sequence_labels`).
 
     ``sensor`` (a :class:`~priorpose.synth.sensors.DepthSensor`) makes the depth instead of
     the noise (``noise`` is then not used): every frame is that sensor's measurement, drawn
@@ -87,14 +93,28 @@ def render_benchmark_sequences(
     tracker's settings on ``"val"`` sequences, report on ``"test"`` ones."""
     from priorpose.synth import DepthNoise, orbit_camera_path, render_sequence, sample_scene
 
+    if isinstance(orbits, bool) or not isinstance(orbits, int) or orbits < 1:
+        raise InvalidInputError(f"orbits must be an integer >= 1, got {orbits!r}")
     out = []
-    for s in range(int(seed), int(seed) + int(n_sequences)):
+    for s, k in sequence_labels(seed, n_sequences, orbits):
         scene = sample_scene(s, intrinsics, split=split, n_objects=n_objects,
                              n_distractors=n_distractors)
-        path = orbit_camera_path(scene, n_frames, step_deg=step_deg)
+        path = orbit_camera_path(scene, n_frames, step_deg=step_deg,
+                                 start_deg=360.0 * k / orbits)
         depth_noise = DepthNoise() if noise and sensor is None else None
         out.append(render_sequence(scene, path, depth_noise, nthreads=nthreads, sensor=sensor))
     return out
+
+
+def sequence_labels(seed: int, n_sequences: int, orbits: int = 1) -> list[tuple[int, int]]:
+    """``(scene seed, orbit)`` of each sequence :func:`render_benchmark_sequences` renders,
+    in its order.
+
+    >>> sequence_labels(200, 2, 2)
+    [(200, 0), (200, 1), (201, 0), (201, 1)]
+    """
+    return [(s, k) for s in range(int(seed), int(seed) + int(n_sequences))
+            for k in range(int(orbits))]
 
 
 @dataclass(frozen=True)
@@ -162,7 +182,7 @@ def compare_tracking(
         estimator: the :class:`~priorpose.estimator.PoseEstimator` of both methods.
         sequences: rendered sequences (lists of :class:`~priorpose.synth.RenderedScene`).
         masks: one of :data:`MASK_SOURCES`.
-        tracker_config: the tracker's :class:`~priorpose.estimator.TrackerConfig` (or a
+        tracker_config: the tracker's :class:`~priorpose.tracking.TrackerConfig` (or a
             mapping of its fields).
         min_pixels: ground-truth objects with fewer visible pixels in a frame are not scored
             there (and, with ``masks="gt"``, not given).
@@ -172,7 +192,7 @@ def compare_tracking(
         ``{"summary": {method: metrics}, "sequences": [{method: metrics}, ...],
         "records": [ObjectFrame, ...], "settings": {...}}``.
     """
-    from priorpose.estimator.tracker import PoseTracker
+    from priorpose.tracking import PoseTracker
 
     if masks not in MASK_SOURCES:
         raise InvalidInputError(f"masks {masks!r} is not valid. Valid: {list(MASK_SOURCES)}")
@@ -295,6 +315,37 @@ def _summarise(records: list[ObjectFrame], times: dict[str, list[tuple[int, int,
         }
         if m == "tracking":
             out[m]["track_ids"] = float(len(ids))
-            for mode in ("new", "tracked", "redetected"):
+            out[m]["id_switches"] = float(_id_switches(ok))
+            for mode in ("new", "tracked", "fresh", "redetected"):
                 out[m][mode] = float(sum(r.mode == mode for r in ok))
     return out
+
+
+def _id_switches(records: list[ObjectFrame]) -> int:
+    """Over each ground-truth object's frames with an ok tracked pose, in order: how many
+    times its track id differs from the one before (a frame without a pose in between does
+    not count; a new id after one does)."""
+    last: dict[tuple[int, int], int | None] = {}
+    n = 0
+    for r in sorted(records, key=lambda r: (r.sequence, r.object_id, r.frame)):
+        key = (r.sequence, r.object_id)
+        if key in last and r.track_id != last[key]:
+            n += 1
+        last[key] = r.track_id
+    return n
+
+
+def worst_sequence(per_sequence: Sequence[Mapping[str, Mapping[str, float]]]) -> int | None:
+    """The index of the sequence where tracking falls furthest behind independent
+    predictions: the largest drop of 5°2cm, then of the mean rotation error (None for
+    none)."""
+    if not per_sequence:
+        return None
+
+    def key(i: int) -> tuple[float, float]:
+        ind, trk = per_sequence[i]["independent"], per_sequence[i]["tracking"]
+        d5 = float(ind["5deg2cm"]) - float(trk["5deg2cm"])
+        dr = float(trk["rotation_deg"]) - float(ind["rotation_deg"])
+        return (d5 if np.isfinite(d5) else -1e9, dr if np.isfinite(dr) else -1e9)
+
+    return max(range(len(per_sequence)), key=key)

@@ -151,7 +151,7 @@ class AlignConfig:
             observed interval is the height, not a chord). Off by default (first 100 val
             frames of the ``default`` preset level, and on 12 val tracking sequences the
             independent predictions lost 0.835 -> 0.872 cm); on in the
-            :class:`~priorpose.estimator.PoseTracker`'s refiner (``measure_height``), where a
+            :class:`~priorpose.tracking.PoseTracker`'s registration, where a
             tracked body of revolution otherwise keeps its first estimate's height and
             position along its axis (docs/tracking.md).
         icp_distances, icp_iterations, score_distance, rmse_weight, free_space_weight: the
@@ -190,7 +190,7 @@ class AlignConfig:
             object snapped upright, a search candidate kept (an input kept as it is is not
             pinned); the shape scores are those of the registered pose, before the
             measurement. Off by default (the full estimator starts each frame from the
-            network's position); on in the :class:`~priorpose.estimator.PoseTracker`'s
+            network's position); on in the :class:`~priorpose.tracking.PoseTracker`'s
             refiner (``floor_pin``), where the slide accumulates from frame to frame
             (docs/tracking.md).
         edge_tolerance: the observed points leave out the mask's depth-edge outliers
@@ -302,16 +302,20 @@ class AlignRefiner(Refiner):
         self.seed = int(seed)
 
     def refine(self, batch: ObservationBatch, poses: list[ObjectPose],
-               planes: Sequence[SupportPlane | None] | None = None) -> list[ObjectPose]:
+               planes: Sequence[SupportPlane | None] | None = None,
+               fixed: Sequence[bool] | None = None) -> list[ObjectPose]:
         """One pose per batch item: the best-scoring candidate, else the input (with a reason).
 
         Args:
             batch: the objects.
             poses: one input pose per object.
             planes: optional, per object, a predicted support plane (e.g. the last frame's, as
-                the :class:`~priorpose.estimator.PoseTracker` carries it): it is refitted
+                the :class:`~priorpose.tracking.PoseTracker` carries it): it is refitted
                 (:func:`~priorpose.refine.support_plane.refit_support_plane`) instead of
                 searched for, and searched for where the refit fails.
+            fixed: optional, per object, True where its plane is already this frame's table
+                and is used as it is, without the refit (the tracker refits one table for
+                the objects that share it).
 
         The plane used is returned in ``extras["support_plane"]`` (a
         :class:`~priorpose.refine.support_plane.SupportPlane`, camera frame; absent when
@@ -326,7 +330,8 @@ class AlignRefiner(Refiner):
                 new_pose, info, plane = self._refine_one(
                     batch.frame, batch.detections[i], observed, pose,
                     batch.priors[i] if i < len(batch.priors) else None,
-                    planes[i] if planes is not None else None)
+                    planes[i] if planes is not None else None,
+                    bool(fixed[i]) if fixed is not None else False)
             except Exception as e:  # a refiner must never turn a pose into an error
                 new_pose, info = pose, {"accepted": False,
                                         "reason": f"failed: {type(e).__name__}: {e}"}
@@ -371,7 +376,7 @@ class AlignRefiner(Refiner):
 
     def _refine_one(self, frame: RGBDFrame, detection: Detection, observed: np.ndarray,
                     pose: ObjectPose, prior: CategoryPrior | None,
-                    predicted_plane: SupportPlane | None = None,
+                    predicted_plane: SupportPlane | None = None, fixed_plane: bool = False,
                     ) -> tuple[ObjectPose, dict[str, Any], SupportPlane | None]:
         cfg = self.config
         plane = None
@@ -395,7 +400,9 @@ class AlignRefiner(Refiner):
         symmetric = prior is not None and prior.symmetry.kind == "continuous_y"
 
         refit = False
-        if cfg.use_support_plane and predicted_plane is not None:
+        if cfg.use_support_plane and predicted_plane is not None and fixed_plane:
+            plane, refit = predicted_plane, True
+        elif cfg.use_support_plane and predicted_plane is not None:
             plane = refit_support_plane(frame, detection.mask, points, predicted_plane,
                                         seed=self.seed)
             refit = plane is not None

@@ -89,8 +89,8 @@ _REFIT_DRAWS = 64
 _REFIT_MAX_TURN_COS = float(np.cos(np.radians(25.0)))
 
 #: Depth points less than this (m) above an object's support plane count as the table, not the
-#: object: the default of :class:`~priorpose.refine.align.AlignConfig`'s and
-#: :class:`~priorpose.estimator.TrackerConfig`'s ``min_height_m``.
+#: object: the default of :class:`~priorpose.refine.align.AlignConfig`'s ``min_height_m`` (which
+#: the :class:`~priorpose.tracking.PoseTracker`'s own masks use too).
 TABLE_HEIGHT_M = 0.006
 
 

@@ -21,10 +21,10 @@ from typing import Any
 from priorpose.errors import InvalidInputError
 from priorpose.estimator.estimator import PoseEstimator
 from priorpose.estimator.stream import predict_frames
-from priorpose.estimator.tracker import PoseTracker
 from priorpose.ros.convert import PoseMessages, frame_from_messages, pose_messages
 from priorpose.ros.messages import ros_typestore
 from priorpose.sources.base import FrameSource, TimedFrame
+from priorpose.tracking import PoseTracker
 
 __all__ = ["PoseNode"]
 

@@ -45,12 +45,14 @@ def orbit_camera_path(
     step_deg: float = 1.5,
     elevation_swing_deg: float = 5.0,
     distance_swing: float = 0.05,
+    start_deg: float = 0.0,
 ) -> np.ndarray:
     """``(F, 4, 4)`` ``T_world_from_cam``: the scene's camera circling the table.
 
-    Frame 0 is the scene's own camera. The camera keeps looking at the point where its optical
-    axis meets the table and keeps its roll; from frame to frame it turns ``step_deg`` about
-    the vertical through that point, while its elevation swings by up to
+    Frame 0 is the scene's own camera (turned ``start_deg`` about the table's vertical). The
+    camera keeps looking at the point where its optical axis meets the table and keeps its
+    roll; from frame to frame it turns ``step_deg`` about the vertical through that point,
+    while its elevation swings by up to
     ``elevation_swing_deg`` and its distance by up to ``distance_swing`` (a fraction) over one
     sine period across the sequence, as a hand-held camera moving round a table would.
 
@@ -60,6 +62,8 @@ def orbit_camera_path(
         step_deg: azimuth step per frame (degrees; 1.5 at 30 fps is 45 deg/s).
         elevation_swing_deg: amplitude of the elevation change (degrees).
         distance_swing: amplitude of the distance change, a fraction of the distance.
+        start_deg: the azimuth of frame 0 from the scene's own camera (degrees; another
+            start gives another sequence of the same scene).
     """
     if not isinstance(n_frames, (int, np.integer)) or n_frames < 1:
         raise InvalidInputError(f"n_frames must be a positive integer, got {n_frames!r}")
@@ -79,12 +83,13 @@ def orbit_camera_path(
         phase = np.sin(2 * np.pi * f / max(int(n_frames) - 1, 1))
         elev = np.clip(elev0 + np.radians(elevation_swing_deg) * phase, np.radians(10),
                        np.radians(80))
-        azim = azim0 + np.radians(step_deg) * f
+        azim = azim0 + np.radians(start_deg) + np.radians(step_deg) * f
         d = dist * (1.0 + distance_swing * phase)
         centre = target + d * np.array([np.cos(elev) * np.cos(azim),
                                         np.cos(elev) * np.sin(azim), np.sin(elev)])
         path[f] = look_at(centre, target, roll)
-    path[0] = T0
+    if start_deg == 0:
+        path[0] = T0
     return path
 
 
