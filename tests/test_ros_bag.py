@@ -163,13 +163,41 @@ def _check_frame_messages(det_msg, tf_msg, marker_msg, rec: dict, stamp_ns: int,
         assert _vec(tf.transform.translation) == _vec(c.position)
         assert [tf.transform.rotation.w, tf.transform.rotation.x] == [c.orientation.w,
                                                                        c.orientation.x]
+    _check_markers(marker_msg, ok)
+
+
+def _rotate_x(q) -> np.ndarray:
+    """[1, 0, 0] rotated by the quaternion ``q``: where an ARROW marker with this orientation
+    points."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat([q.x, q.y, q.z, q.w]).apply([1.0, 0.0, 0.0])
+
+
+def _check_markers(marker_msg, ok: list[tuple[int, dict]]) -> None:
+    """A frame's MarkerArray: DELETEALL, then per ok object k (its index in the record) a CUBE,
+    a label and the three axis ARROWs, ids 5k..5k+4."""
     m = marker_msg.markers
     assert m[0].action == 3  # DELETEALL: last frame's boxes go
-    assert [x.type for x in m[1:]] == [1, 9] * len(ok)  # CUBE, TEXT_VIEW_FACING per object
-    assert all(x.header.frame_id == OPTICAL for x in m)
-    for cube, text, (_, o) in zip(m[1::2], m[2::2], ok):
+    # CUBE, TEXT_VIEW_FACING, ARROW x, y, z per object
+    assert [x.type for x in m[1:]] == [1, 9, 0, 0, 0] * len(ok)
+    assert all(x.header.frame_id == OPTICAL and x.ns == "priorpose" for x in m)
+    ids = [x.id for x in m[1:]]
+    assert len(set(ids)) == len(ids)  # unique in the frame
+    assert ids == [5 * k + j for k, _ in ok for j in range(5)]  # by the object's index
+    for n, (_, o) in enumerate(ok):
+        cube, text, *arrows = m[1 + 5 * n: 6 + 5 * n]
         assert _vec(cube.scale) == pytest.approx(o["size_m"])
         assert o["category"] in text.text
+        R, t = np.asarray(o["rotation"]), o["translation_m"]
+        length = 0.5 * max(o["size_m"])
+        for i, (a, rgb) in enumerate(zip(arrows, ((1, 0, 0), (0, 1, 0), (0, 0, 1)))):
+            assert a.action == 0 and len(a.points) == 0  # a pose arrow, along its +x
+            np.testing.assert_allclose(_rotate_x(a.pose.orientation), R[:, i], atol=1e-5)
+            np.testing.assert_allclose(_vec(a.pose.position), t, rtol=1e-6, atol=1e-7)
+            assert [a.color.r, a.color.g, a.color.b, a.color.a] == [*rgb, 1.0]
+            assert a.scale.x == pytest.approx(length)
+            assert a.scale.y == a.scale.z and 0.002 <= a.scale.y <= 0.01
 
 
 def _run_bag_and_folder(tmp: Path, scenes, storage: str, track: bool):
@@ -253,8 +281,9 @@ def test_pose_node_on_frame_gives_the_messages_of_the_bag(mcap_run, scenes):
     node = PoseNode(PoseEstimator.from_config("priorpose"))
     got = mcap_run["bag"]
     for i, (color, depth, enc, tc, td) in enumerate(_frames(scenes)[:3]):
-        det, tf, markers = node.on_frame(_image(ts, tc, color, "rgb8"), _image(ts, td, depth, enc),
-                                         _info(ts, tc))
+        det, tf, markers, grasps = node.on_frame(_image(ts, tc, color, "rgb8"),
+                                                 _image(ts, td, depth, enc), _info(ts, tc))
+        assert grasps is None  # no gripper, no planning
         for mine, (t, theirs) in ((det, got["/priorpose/detections"][i]),
                                   (tf, got["/tf"][i]), (markers, got["/priorpose/markers"][i])):
             assert t == tc
@@ -275,6 +304,117 @@ def test_pose_node_on_frame_gives_the_messages_of_the_bag(mcap_run, scenes):
         info.k[:] = 0
         node.on_frame(_image(ts, tc, color, "rgb8"), _image(ts, tc, depth, "16UC1"), info)
     assert node.stats["frames"] == 6 and node.stats["failed"] == 3
+
+
+def _ok_poses(rec: dict):
+    """The ObjectPose of each ok object of a frames.jsonl record."""
+    from priorpose.core import ObjectPose
+
+    return [ObjectPose(o["category"], o["rotation"], o["translation_m"], o["size_m"],
+                       score=o["score"]) for o in rec["objects"] if o["status"] == "ok"]
+
+
+def _check_grasps(msg, poses, gripper) -> int:
+    """A PoseArray against the planner's candidates of ``poses``: by object, best first, each
+    the TCP frame in the camera frame of the poses (the colour optical frame). Returns the
+    count."""
+    from priorpose.grasp import grasp_candidates
+
+    expected = [c for p in poses for c in grasp_candidates(p, gripper)]
+    assert len(msg.poses) == len(expected)
+    for got, c in zip(msg.poses, expected):
+        T = c.T_cam_from_grasp  # camera frame = the frame of the object poses
+        np.testing.assert_allclose(_vec(got.position), T[:3, 3], atol=1e-5)
+        np.testing.assert_allclose(_quat_matrix(got.orientation), T[:3, :3], atol=1e-5)
+    return len(expected)
+
+
+def test_pose_messages_axes_ids_and_grasps_of_given_poses():
+    """pose_messages on poses given by hand: a failed object in between keeps the others' ids
+    (5k..5k+4, k the index); the arrows turn +x onto the rotation's columns; with a gripper
+    the PoseArray is the planner's."""
+    from scipy.spatial.transform import Rotation
+
+    from priorpose.grasp import Gripper
+    from priorpose.ros.convert import pose_messages
+
+    ts = ros_typestore()
+    R1 = Rotation.from_euler("xyz", [20.0, -35.0, 110.0], degrees=True).as_matrix()
+    R2 = Rotation.from_euler("zyx", [-150.0, 80.0, 5.0], degrees=True).as_matrix()
+    objs = [{"category": "mug", "status": "ok", "score": 0.9, "rotation": R1.tolist(),
+             "translation_m": [0.05, -0.02, 0.6], "size_m": [0.11, 0.08, 0.06]},
+            {"category": "bowl", "status": "too_few_points", "score": 0.0,
+             "rotation": np.eye(3).tolist(), "translation_m": [0.0, 0.0, 0.0],
+             "size_m": [0.0, 0.0, 0.0]},
+            {"category": "bottle", "status": "ok", "score": 0.7, "rotation": R2.tolist(),
+             "translation_m": [-0.1, 0.03, 0.8], "size_m": [0.06, 0.2, 0.06]}]
+    ok = [(0, objs[0]), (2, objs[2])]
+    msgs = pose_messages(ts, (12, 34), OPTICAL, objs)
+    assert msgs.grasps is None
+    _check_markers(msgs.markers, ok)
+    assert [x.id for x in msgs.markers.markers[6:]] == [10, 11, 12, 13, 14]
+    gripper = Gripper.panda()
+    with_grasps = pose_messages(ts, (12, 34), OPTICAL, objs, gripper)
+    g = with_grasps.grasps
+    assert g.__msgtype__ == "geometry_msgs/msg/PoseArray"
+    assert (g.header.stamp.sec, g.header.stamp.nanosec, g.header.frame_id) == (12, 34, OPTICAL)
+    poses = _ok_poses({"objects": objs})
+    assert _check_grasps(g, poses, gripper) > 0
+    # the planner's ranking within an object, the objects in order: the mug's come first
+    assert np.linalg.norm(_vec(g.poses[0].position) - np.array(objs[0]["translation_m"])) < 0.1
+    assert np.linalg.norm(_vec(g.poses[-1].position) - np.array(objs[2]["translation_m"])) < 0.15
+    for field in ("detections", "tf", "markers"):  # the gripper changes nothing else
+        name = getattr(msgs, field).__msgtype__
+        assert ts.serialize_cdr(getattr(msgs, field), name) == ts.serialize_cdr(
+            getattr(with_grasps, field), name)
+
+
+def test_predict_bag_grasp_writes_the_planners_candidates(mcap_run, tmp_path, capsys):
+    """``predict --bag --grasp``: one PoseArray per estimated frame on /priorpose/grasps, the
+    planner's candidates of the frame's poses; the other topics as without --grasp (whose bag
+    has no /priorpose/grasps)."""
+    from priorpose import PoseEstimator
+    from priorpose.errors import InvalidInputError
+    from priorpose.grasp import Gripper
+    from priorpose.ros import PoseBagWriter, PoseNode
+
+    assert "/priorpose/grasps" not in mcap_run["bag"]
+    rc = main(["predict", "--bag", str(mcap_run["tmp"] / "rec_mcap"), "--config", "priorpose",
+               "--out", str(tmp_path / "out"), "--grasp"])
+    out = capsys.readouterr().out
+    assert rc == 1  # the stamp-gap frame, as without --grasp
+    assert ("3 frames of /priorpose/detections, /tf, /priorpose/markers, /priorpose/grasps"
+            in out)
+    got = read_bag(tmp_path / "out" / "bag")
+    recs = _lines(tmp_path / "out" / "frames.jsonl")
+    assert set(got) == {"/priorpose/detections", "/tf", "/priorpose/markers",
+                        "/priorpose/grasps"}
+    stamps = [T0, T0 + PERIOD, T0 + 2 * PERIOD]
+    assert [t for t, _ in got["/priorpose/grasps"]] == stamps
+    gripper = Gripper.panda()
+    node = PoseNode(PoseEstimator.from_config("priorpose"), gripper=gripper)
+    ts = ros_typestore()
+    total = 0
+    for i, stamp in enumerate(stamps):
+        msg = got["/priorpose/grasps"][i][1]
+        sec, nsec = divmod(stamp, 10**9)
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (sec, nsec)
+        assert msg.header.frame_id == OPTICAL
+        total += _check_grasps(msg, _ok_poses(recs[i]), gripper)
+        for topic in ("/priorpose/detections", "/tf", "/priorpose/markers"):
+            name = got[topic][i][1].__msgtype__
+            assert _reserialize(got[topic][i][1], name) == _reserialize(
+                mcap_run["bag"][topic][i][1], name)
+        # PoseNode with the gripper: the same PoseArray, byte for byte
+        mine = node.on_record(recs[i], (sec, nsec), OPTICAL).grasps
+        assert ts.serialize_cdr(mine, "geometry_msgs/msg/PoseArray") == _reserialize(
+            msg, "geometry_msgs/msg/PoseArray")
+    assert total > 0
+    # a writer with the grasps topic refuses messages without grasps
+    no_grasps = PoseNode(node.estimator).on_record(recs[0], (1, 0), OPTICAL)
+    with PoseBagWriter(tmp_path / "refused", grasps=True) as w:
+        with pytest.raises(InvalidInputError, match="no grasps"):
+            w.write(no_grasps, 1)
 
 
 def _reserialize(msg, name: str) -> bytes:
@@ -360,6 +500,7 @@ def test_bad_bags_get_typed_errors(scenes, tmp_path, capsys):
     from priorpose.cli.predict_cmd import run
 
     for argv, what in ((["--frames", str(tmp_path), "--color-topic", "/x"], "options of --bag"),
+                       (["--frames", str(tmp_path), "--grasp"], "options of --bag"),
                        (["--bag", str(bag), "--intrinsics", "real275"], "do not also pass")):
         with pytest.raises(InvalidInputError, match=what):
             run(build_parser().parse_args(["predict", *argv]))

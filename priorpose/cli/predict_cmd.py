@@ -1,7 +1,8 @@
 """``priorpose predict``: estimate poses on image files, write JSON and an overlay PNG; or on
 every frame of a folder of images or a RealSense recording (``--frames``), writing JSON lines
 (docs/streams.md); or on every frame of a ROS bag (``--bag``), writing the JSON lines and a
-bag of vision_msgs poses, TF and markers (docs/ros.md).
+bag of vision_msgs poses, TF and markers (with ``--grasp``, a PoseArray of grasp candidates
+too; docs/ros.md).
 
 The output folder gets ``poses.json`` (the poses with the intrinsics, each object's mask id
 and the model that made them), ``overlay.png`` and ``view.npz`` (points for
@@ -55,6 +56,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --bag: the output bag folder to create (default OUT/bag)")
     p.add_argument("--bag-storage", choices=("mcap", "sqlite3"), default="mcap",
                    help="with --bag: storage of the output bag (default mcap)")
+    p.add_argument("--grasp", action="store_true",
+                   help="with --bag: also plan grasps for each ok object (priorpose.grasp, "
+                        "Franka Hand) and write them per frame to /priorpose/grasps "
+                        "(geometry_msgs/msg/PoseArray: TCP poses in the colour optical frame, "
+                        "by object, best first; docs/ros.md)")
     p.add_argument("--intrinsics", default=None,
                    help="JSON with fx, fy, cx, cy, width, height (or Open3D's "
                         "PinholeCameraIntrinsic JSON); or 'camera25' / 'real275'. With "
@@ -96,9 +102,9 @@ def run(args: argparse.Namespace) -> int:
 
     bag = getattr(args, "bag", None)
     if bag is None and any(getattr(args, k, None) for k in (
-            "color_topic", "depth_topic", "info_topic", "bag_out")):
-        raise InvalidInputError("--color-topic, --depth-topic, --info-topic and --bag-out are "
-                                "options of --bag REC")
+            "color_topic", "depth_topic", "info_topic", "bag_out", "grasp")):
+        raise InvalidInputError("--color-topic, --depth-topic, --info-topic, --bag-out and "
+                                "--grasp are options of --bag REC")
     if (args.track or args.detect_every is not None) and args.frames is None and bag is None:
         raise InvalidInputError("--track and --detect-every follow the objects of a sequence: "
                                 "pass --frames DIR|FILE.bag or --bag REC")
@@ -127,28 +133,31 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_bag(args: argparse.Namespace) -> int:
     """``--bag``: the bag as a frame source through ``--frames``'s loop; each ok frame's
-    Detection3DArray, TF and markers (``PoseNode.on_record``) into the output bag."""
+    Detection3DArray, TF and markers (``PoseNode.on_record``), with ``--grasp`` the PoseArray
+    of the Franka Hand's grasp candidates, into the output bag."""
+    from priorpose.grasp import Gripper
     from priorpose.ros.bag import PoseBagWriter
     from priorpose.ros.node import PoseNode
     from priorpose.ros.source import RosBagSource
 
+    grasp = bool(getattr(args, "grasp", False))
     source = RosBagSource(args.bag, args.color_topic, args.depth_topic, args.info_topic)
     bag_out = Path(args.bag_out) if args.bag_out else Path(args.out) / "bag"
-    writer = PoseBagWriter(bag_out, args.bag_storage)  # refuses an existing folder up front
+    writer = PoseBagWriter(bag_out, args.bag_storage, grasps=grasp)  # refuses an existing one
     node: PoseNode | None = None
 
     def write(rec: dict, est, tracker) -> None:
         nonlocal node
         if node is None:
-            node = PoseNode(est, tracker)
+            node = PoseNode(est, tracker, gripper=Gripper.panda() if grasp else None)
         if rec["ok"]:
             h = source.header(rec["frame"])
             writer.write(node.on_record(rec, (h.sec, h.nanosec), h.frame_id), h.ns)
 
     with writer:
         rc = _run_frames(args, source, write)
-    print(f"wrote {bag_out}: {writer.count} frames of /priorpose/detections, /tf, "
-          "/priorpose/markers")
+    topics = ", ".join(topic for topic, _ in writer.topics.values())
+    print(f"wrote {bag_out}: {writer.count} frames of {topics}")
     return rc
 
 

@@ -4,7 +4,8 @@
   ``.db3``) or ROS 1 bag's colour, aligned depth and camera info topics (realsense-ros's by
   default), paired by header stamp.
 - :class:`~priorpose.ros.node.PoseNode`: messages in, ``Detection3DArray`` + ``TFMessage`` +
-  ``MarkerArray`` out; the logic of a live node, with no transport.
+  ``MarkerArray`` (+ a ``PoseArray`` of grasp candidates with a gripper) out; the logic of a
+  live node, with no transport.
 - :class:`~priorpose.ros.bag.PoseBagWriter`: those messages into a new rosbag2 bag.
 
 Needs ``rosbags`` (``pip install 'priorpose[ros]'``); importing this package does not.

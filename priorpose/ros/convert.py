@@ -16,9 +16,36 @@ record (only those whose status is ``ok``), all in the colour image's frame (its
   zero: not estimated), ``id`` the track id (``--track``) or the object's index in the frame;
 - ``tf2_msgs/msg/TFMessage``: one transform per object, parent the optical frame, child
   ``<class>_<id>`` (:func:`object_frame_id`);
-- ``visualization_msgs/msg/MarkerArray``: a ``DELETEALL`` (last frame's markers go), then per
-  object a ``CUBE`` (the box) and a ``TEXT_VIEW_FACING`` label above it (namespace
-  ``priorpose``, ids ``2k`` and ``2k + 1``).
+- ``visualization_msgs/msg/MarkerArray``: a ``DELETEALL`` first (last frame's markers go; its
+  id is 0 and ignored), then per object ``k`` (the object's index in the record's objects),
+  all in namespace ``priorpose``, ids ``5k`` to ``5k + 4`` (unique in a frame, the same for
+  the same index from frame to frame):
+
+  - ``5k`` a ``CUBE``: the box, at the pose, ``scale`` the size ``s``, half transparent;
+  - ``5k + 1`` a ``TEXT_VIEW_FACING`` label ``<class> <id> (<score>)`` above the box;
+  - ``5k + 2``, ``5k + 3``, ``5k + 4`` an ``ARROW`` each: the object's x (red), y (green) and
+    z (blue) axes, RViz's colours. An ``ARROW`` given by a pose (no ``points``) starts at the
+    pose's position and points along the pose's own +x; ``scale.x`` is its length (0.77 of it
+    shaft, 0.23 head), ``scale.y`` and ``scale.z`` the shaft's diameters across (the head is
+    twice as wide). So each arrow sits at the object's centre ``t`` with orientation
+    ``R @ A_i``, ``A_i`` a fixed rotation that turns +x onto axis ``i`` (:data:`AXIS_TO_X`):
+    its +x is the column ``R[:, i]``. Length :data:`AXIS_LENGTH_FRACTION` x ``max(s)``, the
+    same for the three (the axes of ``draw_poses``' overlay), at least 1 cm; diameter
+    :data:`AXIS_DIAMETER_FRACTION` of the length, within :data:`AXIS_DIAMETER_M`.
+
+With a gripper (:class:`~priorpose.grasp.Gripper`, ``predict --bag ... --grasp``), also:
+
+- ``geometry_msgs/msg/PoseArray``: the grasp candidates of every ok object
+  (:func:`object_grasps`: :func:`~priorpose.grasp.grasp_candidates` of the object's pose), in
+  the order of the objects, then the planner's (best first); each pose is the TCP frame of
+  :mod:`priorpose.grasp` (origin between the finger pads, +z the approach, +y the closing
+  axis) in the colour optical frame. The planner's camera frame is the frame of the object
+  poses (the colour camera's OpenCV frame, which is the optical frame), so
+  ``T_cam_from_grasp`` goes into the message unchanged. Objects of a category without grasp
+  templates, or with a zero extent, have none. The support-plane filter of
+  ``grasp_candidates`` is not applied: the record does not keep the table's plane (every
+  template approaches horizontally or down the object's y axis, so for an upright object
+  the filter would drop nothing).
 """
 
 from __future__ import annotations
@@ -31,7 +58,9 @@ import numpy as np
 
 from priorpose.core.camera import CameraIntrinsics
 from priorpose.core.frame import RGBDFrame
+from priorpose.core.pose import ObjectPose
 from priorpose.errors import FrameSourceError, InvalidInputError
+from priorpose.grasp import GRASP_TEMPLATES, GraspCandidate, Gripper, grasp_candidates
 
 __all__ = [
     "COLOR_ENCODINGS",
@@ -44,7 +73,12 @@ __all__ = [
     "stamp_ns",
     "object_frame_id",
     "object_id",
+    "object_grasps",
     "pose_messages",
+    "AXIS_TO_X",
+    "AXIS_LENGTH_FRACTION",
+    "AXIS_DIAMETER_FRACTION",
+    "AXIS_DIAMETER_M",
 ]
 
 #: Colour encodings read (``sensor_msgs/image_encodings``): name -> (channels, RGB order).
@@ -60,6 +94,7 @@ class PoseMessages(NamedTuple):
     detections: Any  #: vision_msgs/msg/Detection3DArray
     tf: Any  #: tf2_msgs/msg/TFMessage
     markers: Any  #: visualization_msgs/msg/MarkerArray
+    grasps: Any = None  #: geometry_msgs/msg/PoseArray with a gripper, else None
 
 
 def _pixels(msg: Any, dtype: Any, channels: int, what: str) -> np.ndarray:
@@ -181,6 +216,27 @@ _PALETTE = ((0.90, 0.30, 0.25), (0.25, 0.65, 0.90), (0.30, 0.80, 0.40), (0.95, 0
             (0.70, 0.45, 0.90), (0.95, 0.55, 0.75), (0.55, 0.85, 0.85), (0.80, 0.80, 0.80))
 
 
+#: Per axis ``i`` (x, y, z), the ``(3, 3)`` rotation ``A_i`` with ``A_i @ [1, 0, 0] = e_i``: an
+#: ARROW marker points along its pose's +x, so the arrow of the object's axis ``i`` has the
+#: orientation ``R @ A_i`` (identity; a quarter turn about z; a quarter turn about -y).
+AXIS_TO_X: tuple[np.ndarray, ...] = (
+    np.eye(3),
+    np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+    np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),
+)
+#: Length of the axis arrows as a fraction of the largest extent ``max(s)`` (half of it: the
+#: longest axis ends on the box's face, the shorter ones reach out of it).
+AXIS_LENGTH_FRACTION = 0.5
+#: Shaft diameter of the axis arrows as a fraction of their length ...
+AXIS_DIAMETER_FRACTION = 0.08
+#: ... clipped to this range (m); the head is twice as wide, 0.23 of the length long (RViz).
+AXIS_DIAMETER_M = (0.002, 0.01)
+#: RViz's axis colours (r, g, b): x red, y green, z blue.
+_AXIS_RGB = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+#: Markers per object: CUBE, TEXT_VIEW_FACING, three ARROWs (ids ``5k`` .. ``5k + 4``).
+_MARKERS_PER_OBJECT = 5
+
+
 def _quaternion(rotation: Any) -> np.ndarray:
     """(x, y, z, w) of a 3x3 rotation (ROS order)."""
     from scipy.spatial.transform import Rotation
@@ -188,9 +244,42 @@ def _quaternion(rotation: Any) -> np.ndarray:
     return Rotation.from_matrix(np.asarray(rotation, dtype=np.float64)).as_quat()
 
 
+def object_grasps(objects: list[dict[str, Any]],
+                  gripper: Gripper) -> list[tuple[int, GraspCandidate]]:
+    """The grasp candidates of a record's ok objects, in the colour camera's frame.
+
+    Args:
+        objects: a :func:`~priorpose.estimator.stream.predict_frames` record's ``objects``
+            (``category``, ``status``, ``score``, ``rotation`` 3x3 NOCS -> camera,
+            ``translation_m`` (m), ``size_m`` (m)).
+        gripper: the gripper the candidates are filtered for.
+
+    Returns:
+        ``(k, candidate)`` pairs, ``k`` the object's index in ``objects``: by object, then
+        best first (:func:`~priorpose.grasp.grasp_candidates` of the object's pose, no
+        support plane); ``candidate.T_cam_from_grasp`` ``(4, 4)`` is the TCP frame in the
+        camera frame of the poses (the colour optical frame), metres. Objects that are not
+        ``ok``, of a category without grasp templates
+        (:data:`~priorpose.grasp.GRASP_TEMPLATES`) or with an extent of zero have none.
+    """
+    out: list[tuple[int, GraspCandidate]] = []
+    for k, obj in enumerate(objects):
+        if obj.get("status") != "ok" or obj["category"] not in GRASP_TEMPLATES:
+            continue
+        size = np.asarray(obj["size_m"], dtype=np.float64)
+        if not np.all(size > 0):
+            continue
+        pose = ObjectPose(str(obj["category"]), np.asarray(obj["rotation"], dtype=np.float64),
+                          np.asarray(obj["translation_m"], dtype=np.float64), size,
+                          score=float(obj["score"]))
+        out.extend((k, c) for c in grasp_candidates(pose, gripper))
+    return out
+
+
 def pose_messages(store: Any, stamp: tuple[int, int], frame_id: str,
-                  objects: list[dict[str, Any]]) -> PoseMessages:
-    """The Detection3DArray, TFMessage and MarkerArray of one frame (module docstring).
+                  objects: list[dict[str, Any]], gripper: Gripper | None = None) -> PoseMessages:
+    """The Detection3DArray, TFMessage, MarkerArray (and PoseArray of grasps) of one frame
+    (module docstring).
 
     Args:
         store: the type store (:func:`~priorpose.ros.messages.ros_typestore`).
@@ -199,8 +288,11 @@ def pose_messages(store: Any, stamp: tuple[int, int], frame_id: str,
         objects: a :func:`~priorpose.estimator.stream.predict_frames` record's ``objects``
             (``category``, ``status``, ``score``, ``rotation`` 3x3 NOCS -> camera,
             ``translation_m``, ``size_m``, ``track_id`` with a tracker); objects whose status
-            is not ``ok`` are left out. ``id`` / the TF child keep the object's index in
-            this list.
+            is not ``ok`` are left out. ``id`` / the TF child / the marker ids keep the
+            object's index in this list.
+        gripper: plan grasps for this gripper (:func:`object_grasps`) and return them as
+            ``grasps``, a ``geometry_msgs/msg/PoseArray`` with the same header; None: no
+            planning, ``grasps`` is None.
     """
     T = store.types
     header = T["std_msgs/msg/Header"](
@@ -226,6 +318,11 @@ def pose_messages(store: Any, stamp: tuple[int, int], frame_id: str,
                                                            data=np.zeros(0, np.uint8)),
             mesh_use_embedded_materials=False)
 
+    def ros_pose(t: Any, rotation: Any) -> Any:
+        q = [float(v) for v in _quaternion(rotation)]
+        return Pose(position=Point(x=float(t[0]), y=float(t[1]), z=float(t[2])),
+                    orientation=Quat(x=q[0], y=q[1], z=q[2], w=q[3]))
+
     identity = Pose(position=Point(x=0.0, y=0.0, z=0.0), orientation=Quat(x=0.0, y=0.0, z=0.0,
                                                                           w=1.0))
     detections, transforms = [], []
@@ -237,9 +334,9 @@ def pose_messages(store: Any, stamp: tuple[int, int], frame_id: str,
         ident = object_id(obj, k)
         t = [float(v) for v in obj["translation_m"]]
         s = [float(v) for v in obj["size_m"]]
-        q = [float(v) for v in _quaternion(obj["rotation"])]
-        pose = Pose(position=Point(x=t[0], y=t[1], z=t[2]),
-                    orientation=Quat(x=q[0], y=q[1], z=q[2], w=q[3]))
+        R = np.asarray(obj["rotation"], dtype=np.float64)
+        pose = ros_pose(t, R)
+        q = pose.orientation
         hyp = T["vision_msgs/msg/ObjectHypothesisWithPose"](
             hypothesis=T["vision_msgs/msg/ObjectHypothesis"](class_id=str(obj["category"]),
                                                              score=float(obj["score"])),
@@ -253,17 +350,28 @@ def pose_messages(store: Any, stamp: tuple[int, int], frame_id: str,
             header=header, child_frame_id=object_frame_id(str(obj["category"]), ident),
             transform=T["geometry_msgs/msg/Transform"](
                 translation=Vec(x=t[0], y=t[1], z=t[2]),
-                rotation=Quat(x=q[0], y=q[1], z=q[2], w=q[3]))))
+                rotation=Quat(x=q.x, y=q.y, z=q.z, w=q.w))))
+        base = _MARKERS_PER_OBJECT * k
         rgb = _PALETTE[zlib.crc32(str(obj["category"]).encode()) % len(_PALETTE)]
-        markers.append(marker(2 * k, Marker.CUBE, pose, Vec(x=s[0], y=s[1], z=s[2]),
+        markers.append(marker(base, Marker.CUBE, pose, Vec(x=s[0], y=s[1], z=s[2]),
                               (*rgb, 0.5)))
         # the label above the box: "up" in the optical frame is -y
         above = Pose(position=Point(x=t[0], y=t[1] - 0.5 * float(np.linalg.norm(s)) - 0.02,
                                     z=t[2]), orientation=identity.orientation)
-        markers.append(marker(2 * k + 1, Marker.TEXT_VIEW_FACING, above,
+        markers.append(marker(base + 1, Marker.TEXT_VIEW_FACING, above,
                               Vec(x=0.0, y=0.0, z=0.03), (1.0, 1.0, 1.0, 1.0),
                               text=f"{obj['category']} {ident} ({float(obj['score']):.2f})"))
+        length = max(AXIS_LENGTH_FRACTION * max(s), 0.01)
+        diameter = float(np.clip(AXIS_DIAMETER_FRACTION * length, *AXIS_DIAMETER_M))
+        for i, (A, rgb_axis) in enumerate(zip(AXIS_TO_X, _AXIS_RGB)):
+            markers.append(marker(base + 2 + i, Marker.ARROW, ros_pose(t, R @ A),
+                                  Vec(x=length, y=diameter, z=diameter), (*rgb_axis, 1.0)))
+    grasps = None
+    if gripper is not None:
+        grasps = T["geometry_msgs/msg/PoseArray"](
+            header=header, poses=[ros_pose(c.T_cam_from_grasp[:3, 3], c.T_cam_from_grasp[:3, :3])
+                                  for _, c in object_grasps(objects, gripper)])
     return PoseMessages(
         T["vision_msgs/msg/Detection3DArray"](header=header, detections=detections),
         T["tf2_msgs/msg/TFMessage"](transforms=transforms),
-        T["visualization_msgs/msg/MarkerArray"](markers=markers))
+        T["visualization_msgs/msg/MarkerArray"](markers=markers), grasps)

@@ -1,12 +1,12 @@
 """ROS 2 message types for bags and nodes: the rosbags type store with vision_msgs registered.
 
 ``rosbags`` (pure Python, ``pip install 'priorpose[ros]'``) ships the ROS 2 Humble message
-types of ``common_interfaces`` (``sensor_msgs``, ``geometry_msgs``, ``tf2_msgs``,
-``visualization_msgs``) but not ``vision_msgs``, which has no Python wheel. Its message
-definitions are registered here from the field lists of the official ``.msg`` files
-(ros-perception/vision_msgs, the ``ros2`` branch, release 4.1.1, what Humble and later ship;
-``ObjectHypothesis`` has carried ``string class_id`` since the ROS 2 releases; ``Detection3D``
-has no ``source_cloud`` there).
+types of ``common_interfaces`` (``sensor_msgs``, ``geometry_msgs`` with the ``PoseArray`` of
+the grasps, ``tf2_msgs``, ``visualization_msgs``) but not ``vision_msgs``, which has no Python
+wheel. Its message definitions are registered here from the field lists of the official
+``.msg`` files (ros-perception/vision_msgs, the ``ros2`` branch, release 4.1.1, what Humble
+and later ship; ``ObjectHypothesis`` has carried ``string class_id`` since the ROS 2
+releases; ``Detection3D`` has no ``source_cloud`` there).
 
     >>> from priorpose.ros.messages import ros_typestore   # doctest: +SKIP
     >>> Detection3DArray = ros_typestore().types["vision_msgs/msg/Detection3DArray"]

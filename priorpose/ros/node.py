@@ -2,14 +2,15 @@
 
 A live ROS 2 node (rclpy) and ``priorpose predict --bag`` share it: the node's callbacks hand
 it the synchronised colour image, aligned depth image and colour camera info, and publish the
-three messages it returns; the bag writer hands it the records of ``predict``'s own loop
-(:func:`~priorpose.estimator.stream.predict_frames`, which :meth:`PoseNode.on_frame` runs
-too, one frame at a time). Nothing here imports rclpy: the messages are ``rosbags`` message
-objects of the ROS 2 Humble types (:func:`~priorpose.ros.messages.ros_typestore`), which a
-wrapper serialises (``typestore.serialize_cdr``) or copies field by field into rclpy's.
+messages it returns (the grasps' ``PoseArray`` too when it has a gripper); the bag writer hands
+it the records of ``predict``'s own loop (:func:`~priorpose.estimator.stream.predict_frames`,
+which :meth:`PoseNode.on_frame` runs too, one frame at a time). Nothing here imports rclpy:
+the messages are ``rosbags`` message objects of the ROS 2 Humble types
+(:func:`~priorpose.ros.messages.ros_typestore`), which a wrapper serialises
+(``typestore.serialize_cdr``) or copies field by field into rclpy's.
 
-    node = PoseNode(PoseEstimator.from_config())
-    detections, tf, markers = node.on_frame(color_msg, depth_msg, info_msg)
+    node = PoseNode(PoseEstimator.from_config(), gripper=Gripper.panda())
+    detections, tf, markers, grasps = node.on_frame(color_msg, depth_msg, info_msg)
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import Any
 from priorpose.errors import InvalidInputError
 from priorpose.estimator.estimator import PoseEstimator
 from priorpose.estimator.stream import predict_frames
+from priorpose.grasp import Gripper
 from priorpose.ros.convert import PoseMessages, frame_from_messages, pose_messages
 from priorpose.ros.messages import ros_typestore
 from priorpose.sources.base import FrameSource, TimedFrame
@@ -46,24 +48,33 @@ class _OneAtATime(FrameSource):
 
 
 class PoseNode:
-    """Colour + aligned depth + camera info in; Detection3DArray, TFMessage, MarkerArray out.
+    """Colour + aligned depth + camera info in; Detection3DArray, TFMessage, MarkerArray (and
+    a PoseArray of grasps) out.
 
     Args:
         estimator: the estimator (its segmenter proposes the objects).
         tracker: a :class:`~priorpose.PoseTracker` on ``estimator`` to follow the objects from
             frame to frame (``id`` = track id), or None to estimate each frame on its own
             (``id`` = the object's index in the frame).
+        gripper: plan grasps for this gripper (:class:`~priorpose.grasp.Gripper`, e.g.
+            ``Gripper.panda()``): the messages' ``grasps`` is then a
+            ``geometry_msgs/msg/PoseArray`` of every ok object's candidates, TCP poses in the
+            colour optical frame (:func:`~priorpose.ros.convert.object_grasps`); None (the
+            default): no planning, ``grasps`` is None.
 
     Attributes:
+        gripper: the ``gripper`` argument.
         last_record: the :func:`~priorpose.estimator.stream.predict_frames` record of the last
             :meth:`on_frame` (objects, timings in ms), or None.
         stats: ``frames`` (frames handed in), ``failed`` (frames that raised),
             ``last_ms`` (the last frame's wall time in :meth:`on_frame`, conversion included).
     """
 
-    def __init__(self, estimator: PoseEstimator, tracker: PoseTracker | None = None):
+    def __init__(self, estimator: PoseEstimator, tracker: PoseTracker | None = None,
+                 gripper: Gripper | None = None):
         self.estimator = estimator
         self.tracker = tracker
+        self.gripper = gripper
         self.typestore = ros_typestore()
         self._source = _OneAtATime()
         self._stream: Iterator[dict[str, Any]] | None = None
@@ -81,9 +92,10 @@ class PoseNode:
             info_msg: the colour camera's ``sensor_msgs/msg/CameraInfo``.
 
         Returns:
-            ``(detections, tf, markers)``: ``vision_msgs/msg/Detection3DArray``,
-            ``tf2_msgs/msg/TFMessage``, ``visualization_msgs/msg/MarkerArray``
-            (:mod:`priorpose.ros.convert`); poses in the colour optical frame, metres.
+            ``(detections, tf, markers, grasps)``: ``vision_msgs/msg/Detection3DArray``,
+            ``tf2_msgs/msg/TFMessage``, ``visualization_msgs/msg/MarkerArray``, and with a
+            gripper ``geometry_msgs/msg/PoseArray`` (else None) (:mod:`priorpose.ros.convert`);
+            poses in the colour optical frame, metres.
 
         Raises:
             InvalidInputError: the messages cannot be read (encoding, sizes, calibration:
@@ -118,11 +130,12 @@ class PoseNode:
 
     def on_record(self, record: dict[str, Any], stamp: tuple[int, int],
                   frame_id: str) -> PoseMessages:
-        """The messages of a ``predict_frames`` record (what the bag writer calls).
+        """The messages of a ``predict_frames`` record (what the bag writer calls), with the
+        grasps of :attr:`gripper` when it is set.
 
         Args:
             record: one record of :func:`~priorpose.estimator.stream.predict_frames`.
             stamp: the colour image's header stamp, ``(sec, nanosec)``.
             frame_id: the colour image's header ``frame_id``.
         """
-        return pose_messages(self.typestore, stamp, frame_id, record["objects"])
+        return pose_messages(self.typestore, stamp, frame_id, record["objects"], self.gripper)
