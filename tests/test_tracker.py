@@ -97,13 +97,14 @@ def test_track_ids_are_stable_and_poses_follow_the_ground_truth(frames, estimato
     assert modes.count("tracked") >= 0.8 * len(modes)
     assert set(tracker.timings_ms) == {"segment", "track", "estimate", "total"}
     assert not any(tr.segmented for tr in tracker.tracks)  # the caller's detections
-    # a fresh hypothesis on every second frame of each track (fresh_every: 2): frames 2, 4
+    # a fresh hypothesis on every fourth frame of each track (fresh_every: 4): frame 4
     fresh = [(f, o.pose.extras["track"]["fresh"]) for f, o in seen]
-    assert {f for f, info in fresh if info is not None} == {2, 4}
+    assert {f for f, info in fresh if info is not None} == {4}
     assert all(info["agreed"] for _, info in fresh if info is not None)
-    # the size is the track's mean: the same for a track whatever the frame's measurement
+    # the size is the track's mean over its observations (first estimate, measurements, the
+    # fresh hypothesis of frame 4)
     for tr in tracker.tracks:
-        assert tr.size_count == N_FRAMES
+        assert 2 <= tr.size_count <= N_FRAMES + 1
         np.testing.assert_allclose(tr.pose.size, tr.size)
 
 
@@ -166,11 +167,12 @@ def test_a_track_turned_wrong_is_corrected_by_the_fresh_hypothesis(frames, mug_f
                                                                    estimator, case):
     """A track turned about its up axis after frame 0 (120°: gone wrong; 35° of a mug: the
     drift of a near-symmetric body whose turn the registration does not see) is right again
-    within two frames: the fresh hypothesis of frame 2 disagrees with it and wins on the
-    shape score (``fresh``), or the score fell and the full estimator took over."""
+    within two frames with a fresh hypothesis every second frame: the fresh hypothesis of
+    frame 2 disagrees with it and wins on the shape score (``fresh``), or the score fell and
+    the full estimator took over."""
     category, deg = case.split()
     seq, oid = (frames, 2) if category == "camera" else mug_frames
-    tracker = PoseTracker(estimator)
+    tracker = PoseTracker(estimator, fresh_every=2)
     errors, modes, infos = [], [], []
     for f, rendered in enumerate(seq[:4]):
         dets, oids = _gt_dets(rendered)

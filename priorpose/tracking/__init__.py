@@ -28,9 +28,12 @@ frames of one camera in order (``for item in source: tracker.update(item.frame)`
    and finest distances, the carried table refitted instead of searched for); the shape score
    it ranks by is the one the two hypotheses compete on. A body of revolution has its height
    measured and, where the view does not cover it, its foot pinned to the table.
-5. **Filtered size and shape.** The returned size is the mean of the track's measured sizes
-   since its last full estimate; the shape (the backend's reconstruction) the mean of the
-   agreeing fresh hypotheses' reconstructions.
+5. **Filtered size and shape.** The returned size is the mean of the track's size
+   observations since its last full estimate: that estimate's, each registration's measured
+   size (not one the registration kept from its start: a body of revolution whose height the
+   view does not cover keeps the start's, the track's own mean, which would lock the mean
+   in) and each agreeing fresh hypothesis's; the reconstruction the mean of the agreeing
+   fresh hypotheses' (their NOCS points turned into the track's frame).
 6. **Re-detection.** A track found again after a miss, one relabelled, and one whose shape
    score falls below ``redetect_below`` are estimated by the full estimator (backend and
    refiner) on their mask; for the last, the better-scoring of the two is kept.

@@ -68,9 +68,11 @@ class TrackerConfig:
             ``fresh_every``-th frame of its track (the *fresh hypothesis*). Why: the fresh
             hypothesis is what keeps the track from drifting where the registration cannot
             see (a mug's body turning about its axis) and what catches a track gone wrong; it
-            costs one network pass per object, about as much as the registration of the
-            prediction, so running it on every other frame keeps the tracker about twice as
-            fast as estimating every frame. 1: every frame.
+            costs one network pass per object, more than the registration of the prediction,
+            so running it on every fourth frame keeps the tracker about twice as fast as
+            estimating every frame; a track gone wrong is corrected within this many frames
+            (or at once where its shape score falls below ``redetect_below``). 1: every
+            frame.
         fresh_weight: where the fresh hypothesis agrees with the prediction (``agree_deg``),
             the start of the frame's registration is the prediction moved this fraction of the
             way to the fresh hypothesis (rotation by slerp, translation linearly), a
@@ -103,8 +105,8 @@ class TrackerConfig:
     """
 
     detect_every: int = 5
-    fresh_every: int = 2
-    fresh_weight: float = 0.3
+    fresh_every: int = 4
+    fresh_weight: float = 0.5
     agree_deg: float = 15.0
     redetect_below: float = 0.1
     max_missed: int = 5

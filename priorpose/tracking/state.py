@@ -42,8 +42,10 @@ class Track:
             frame it was last found in, moved with :attr:`pose` while missed; m).
         plane: the table it stands on, in its own metric frame (``p_cam = R p + t`` of
             ``pose``), or None.
-        size_sum, size_count: the running sum and count of its measured sizes (m) since its
-            last full estimate; :attr:`size` is their mean.
+        size_sum, size_count: the running sum and count of its size observations (m) since
+            its last full estimate: that estimate's, the registration's measured sizes (not
+            one it kept from the start) and the agreeing fresh hypotheses'; :attr:`size` is
+            their mean.
         shape_sum, shape_count: the running sum of its reconstructions' NOCS points
             (``(M, 3)``) over the frames whose fresh hypothesis agreed with it, and how many;
             :attr:`reconstruction` is their mean (None before any).

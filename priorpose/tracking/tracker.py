@@ -92,6 +92,7 @@ class _Job:
     score: float
     plane: SupportPlane | None = None  # the plane its own mask was cut with
     centre: np.ndarray | None = None  # the median of the mask's depth points (camera, m)
+    fresh_size: np.ndarray | None = None  # the size of this frame's agreeing fresh hypothesis
     _observation: Any = dataclasses.field(default=None, repr=False)
     _observed: bool = False
 
@@ -412,6 +413,7 @@ class PoseTracker:
                             rec = dataclasses.replace(
                                 rec, points_nocs=np.asarray(rec.points_nocs) @ rel.T)
                         jobs[j].track.add_shape(rec, restart=which == "fresh")
+                        jobs[j].fresh_size = np.asarray(fp.size, dtype=np.float64)
                 results[j] = (pose, which, info)
         for j, job in enumerate(jobs):
             pose, which, info = results[j]
@@ -488,7 +490,13 @@ class PoseTracker:
             tr.add_size(pose.size, restart=True)
             tr.add_shape(pose.reconstruction, restart=True)
         else:
-            tr.add_size(pose.size)
+            # observations only: a size the registration kept (a body of revolution whose
+            # height the view does not cover keeps the start's, which is the track's own
+            # mean) would lock the mean in; the fresh hypothesis's size is one
+            if not np.allclose(pose.size, tr.size, rtol=0.0, atol=1e-6):
+                tr.add_size(pose.size)
+            if job.fresh_size is not None:
+                tr.add_size(job.fresh_size)
         pose = pose.replace(size=tr.size, reconstruction=tr.reconstruction or
                             pose.reconstruction)
         consecutive = tr.last_frame == self.frame_index - 1
