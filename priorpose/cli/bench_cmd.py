@@ -121,6 +121,7 @@ def _run_tracking(args: argparse.Namespace) -> int:
     from priorpose.core.camera import CameraIntrinsics
     from priorpose.errors import InvalidInputError
     from priorpose.estimator import PoseEstimator
+    from priorpose.eval.provenance import provenance
     from priorpose.eval.tracking import (
         MASK_SOURCES,
         compare_tracking,
@@ -157,7 +158,8 @@ def _run_tracking(args: argparse.Namespace) -> int:
         "sensor": describe_sensor(sensor),
         "tracker": {k: list(v) if isinstance(v, tuple) else v
                     for k, v in dataclasses.asdict(tracker).items()},
-        "render_s": render_s, "results": {}}
+        "render_s": render_s, **provenance(),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "results": {}}
     records = Path(args.records) if args.records else None
     if records is not None:
         records.parent.mkdir(parents=True, exist_ok=True)

@@ -62,10 +62,7 @@ import datetime
 import io
 import json
 import math
-import os
-import platform
 import shlex
-import subprocess
 import sys
 import tempfile
 import time
@@ -79,6 +76,7 @@ import numpy as np
 
 from priorpose.core.frame import RGBDFrame
 from priorpose.errors import ConfigError, DatasetError, InvalidInputError, UnknownNameError
+from priorpose.eval.provenance import git_state, machine_info, versions
 
 __all__ = ["Corruption", "CORRUPTIONS", "FAMILIES", "METRICS", "DEFAULT_FRAMES", "BenchFrame",
            "select_corruptions", "merge_robustness", "corrupt_depth", "corrupt_colour", "corrupt_mask",
@@ -535,48 +533,6 @@ def _mean(values: Sequence[float | None]) -> float | None:
     return round(float(np.mean(v)), 4) if v else None
 
 
-def machine_info() -> dict[str, Any]:
-    """The machine: ``platform``, ``cpu_model`` (``/proc/cpuinfo``'s model name, None where
-    there is none), ``cores`` (``os.cpu_count()``) and ``cores_usable`` (the affinity)."""
-    cpu = None
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-    return {"platform": platform.platform(), "python": platform.python_version(),
-            "cpu_model": cpu, "cores": os.cpu_count(), "cores_usable": usable}
-
-
-def _git() -> dict[str, Any]:
-    """The checkout's commit and whether it has uncommitted changes (None outside git)."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], check=True,
-                                capture_output=True, text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
-                                "--untracked-files=no"], check=True, capture_output=True,
-                               text=True, timeout=10).stdout.strip() != ""
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
-    return {"commit": commit, "dirty": dirty}
-
-
-def _versions() -> dict[str, str | None]:
-    from importlib import metadata
-
-    out: dict[str, str | None] = {}
-    for pkg in ("priorpose", "torch", "numpy", "open3d"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = None
-    return out
-
-
 def run_robustness(
     presets: Sequence[str], frames: int = DEFAULT_FRAMES, *, families: Sequence[str] | None = None,
     corruptions: Sequence[str] | None = None, severities: Sequence[int] = (1, 2, 3),
@@ -666,7 +622,7 @@ def run_robustness(
             "split": "SynthNOCS test (priorpose synth --split test, seed 2026)",
             "masks": "ground-truth instance masks and categories", "seed": seed,
             "threads": threads, "presets": presets, "severities": sev,
-            "machine": machine_info(), "git": _git(), "versions": _versions(),
+            "machine": machine_info(), "git": git_state(), "versions": versions(),
         },
         "metrics": {"names": list(METRICS), "unit": "%", "heatmap": HEATMAP_METRIC,
                     "definition": "official-IoU mAP, the mean over the six NOCS classes "
