@@ -54,7 +54,7 @@ REMOVED_PARAMETERS: dict[str, str] = {
 
 @dataclass(frozen=True)
 class TrackerConfig:
-    """The parameters of :class:`~priorpose.tracking.PoseTracker` (six; docs/tracking.md
+    """The parameters of :class:`~priorpose.tracking.PoseTracker` (seven; docs/tracking.md
     says how each default was chosen, on validation sequences).
 
     Attributes:
