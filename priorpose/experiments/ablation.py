@@ -3,7 +3,8 @@
 Every variant is the ``cpu-small`` training config plus overrides, trained with the same data,
 steps, seed and schedule, then evaluated with ground-truth masks on the same test split
 (official-IoU mAP). A variant's run folder holds its checkpoints and ``result.json``; a rerun
-skips finished variants and resumes interrupted ones, so a table can be built across sessions.
+skips finished variants and resumes interrupted ones, so a table can be built across
+interrupted runs.
 
     >>> from priorpose.experiments.ablation import TABLES, VARIANTS
     >>> TABLES["A"]

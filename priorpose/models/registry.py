@@ -229,20 +229,20 @@ _CPU_SMALL_RELEASES = (
      "(docs/model_zoo.md)"),
     ("cpu-small-v5", "priorpose-cpu-small-v5.safetensors",
      "528e5b30b88acfe88f066acdfd64f629270053f7a7d93cd5cab69b13d3d2e320",
-     "v4 trained for 48k more samples, 328k in all; shipped until 2026-12-16, seventh session "
+     "v4 trained for 48k more samples, 328k in all; shipped until 2026-12-16 "
      "(docs/model_zoo.md)"),
     ("cpu-small-v6", "priorpose-cpu-small-v6.safetensors",
      "b381c6ab7419122bfad773dc70b0372b90d0a38db07f33cadc04b451d5b52982",
-     "v5 trained for 48k more samples, 376k in all; shipped in the seventh session before v7 "
+     "v5 trained for 48k more samples, 376k in all; shipped on 2026-12-16 before v7 "
      "(docs/model_zoo.md)"),
     ("cpu-small-v7", "priorpose-cpu-small-v7.safetensors",
      "41587a7520ddce777461136522e3ae84cbdcbc4d7b99ec19f1e84e68d777572c",
-     "v6 trained for 48k more samples, 424k in all; shipped until 2026-12-16, tenth session "
+     "v6 trained for 48k more samples, 424k in all; shipped until 2026-12-16 "
      "(docs/model_zoo.md)"),
     ("cpu-small-v8", "priorpose-cpu-small-v8.safetensors",
      "8a361285ba734f3ad94df16164b98cabf7ed464862342a1578085b64506e9a6a",
-     "v7 trained for 144k more samples, 568k in all; shipped until 2026-12-17, twelfth "
-     "session (docs/model_zoo.md)"),
+     "v7 trained for 144k more samples, 568k in all; shipped until 2026-12-17 "
+     "(docs/model_zoo.md)"),
     ("cpu-small-v9", "priorpose-cpu-small-v9.safetensors",
      "7e7d4fb15d71e739f0c54cea46f9350753b677b082884e6b0be792771845a16e",
      "v8 trained for 96k more samples, 664k in all; shipped until 2026-12-25 "

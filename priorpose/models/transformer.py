@@ -89,7 +89,7 @@ def _prior_stream(prior_xyz: torch.Tensor, n_seeds: int, knn_k: int, eps: float)
     """:func:`_stream` of the prior clouds ``(B, M, 3)``, each computed alone (``B = 1``) and
     kept by the cloud's bytes (:func:`_prior_stream_of`): a category's prior is the same cloud
     in every frame, one prior's seeds never depend on the batch it came in, and a frame of
-    known categories costs a cache look-up per object (session 11: FPS + kNN of the prior
+    known categories costs a cache look-up per object (measured: FPS + kNN of the prior
     stream were ~1 ms of the network's ~30 per object, one thread). Recorded graphs (tracing,
     export, ``torch.compile``) and gradients through the coordinates compute them in the
     batch instead."""

@@ -166,7 +166,7 @@ class AlignConfig:
             snapped again, then :meth:`~priorpose.refine.shape_fit.ShapeAligner.align_upright`
             at the finest: a turn about the table normal and a translation only), ``"upright"``
             (``align_upright`` at every distance: the most precise on val, 5°2cm 84.2 against
-            83.1, and the slowest) or ``"free"`` (rigid ICP, then the snap: before session 7;
+            83.1, and the slowest) or ``"free"`` (rigid ICP, then the snap: the earlier default;
             a prior that differs from the instance tilts the fit and the snap leaves yaw and
             position fitted to the tilt). Tilted objects always take ``"free"``.
         max_points, min_points, outlier_neighbors, outlier_std_ratio: observed-point cleaning.
@@ -179,7 +179,7 @@ class AlignConfig:
             box is the plane (it stands on it; the points within ``min_height_m`` of the
             table are gone, so the lowest observed point is at least that high; val, v9:
             IoU75 82.3 -> 83.2, pose metrics equal, docs/refinement.md); 0: the lowest
-            observed point, as before session 12.
+            observed point (the earlier behaviour).
         floor_pin: with ``floor_gap_m`` and ``measure_revolution_height``, a body of
             revolution standing on the plane whose height the view does not cover (its top
             out of the image or hidden) keeps its size and has the bottom of its box put on

@@ -185,7 +185,7 @@ class _MovingNearest:
     that cannot be certified are asked of the tree, and more than a quarter of the points
     moving that far starts a refresh. The registration then follows the same correspondences
     as with a tree query per step (up to exact ties between distinct shape points, where the
-    tree's pick is its own), at a fraction of the cost (docs/tracking.md, session 14).
+    tree's pick is its own), at a fraction of the cost (docs/refinement.md).
     """
 
     def __init__(self, tree: object, shape: np.ndarray, k: int = 8):

@@ -44,7 +44,7 @@ class TabletopSegmenter(Segmenter):
             planes: a plane up to ``max_step`` (m) below the largest one, within
             ``max_step_turn_deg`` of it and holding ``min_step_share`` as many depth points as
             the largest, replaces it, up to three steps down (a laptop's base taken for the
-            table removed the laptop's lower half, session 16); ``max_step: 0`` turns it off.
+            table removed the laptop's lower half); ``max_step: 0`` turns it off.
 
     Raises:
         ConfigError: a parameter out of its range (the message names it).
