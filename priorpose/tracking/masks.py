@@ -12,6 +12,7 @@ from priorpose.refine.support_plane import (
     estimate_support_plane,
     plane_inlier_distance,
     refit_plane,
+    refit_support_plane,
 )
 from priorpose.tracking.state import Track, projected_box
 
@@ -155,8 +156,6 @@ def refit_shared_tables(frame: RGBDFrame, masks: list[np.ndarray], points: list[
         carried: per object, its carried plane (camera frame of ``frame``) or None.
         seed: the refit's random seed.
     """
-    from priorpose.refine.support_plane import refit_support_plane
-
     out: list[SupportPlane | None] = [None] * len(masks)
     cos = float(np.cos(np.radians(_SAME_TABLE_DEG)))
     left = [i for i, p in enumerate(carried) if p is not None and len(points[i])]

@@ -21,7 +21,12 @@ from priorpose.core.frame import RGBDFrame
 from priorpose.core.pose import ObjectPose, PoseStatus
 from priorpose.core.symmetry import is_y_symmetric
 from priorpose.errors import InvalidInputError, TrackingError
-from priorpose.estimator.estimator import PoseEstimator, _plausible, _pose_problem
+from priorpose.estimator.estimator import (
+    PoseEstimator,
+    _checked_detections,
+    _plausible,
+    _pose_problem,
+)
 from priorpose.geometry import closest_rotation_about_y, geodesic_angle_deg, y_axis_angle_deg
 from priorpose.observation import ObjectObservation
 from priorpose.refine.align import AlignConfig, AlignRefiner
@@ -59,11 +64,11 @@ def _rigid4(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return T
 
 
-def _start_pose(category: str, R: np.ndarray, t: np.ndarray, like: ObjectPose,
-                size: np.ndarray, track: Track) -> ObjectPose:
-    """A registration start: ``R``, ``t`` with the track's size and shape, without the
-    backend's extras (the refiner would widen its search from their disagreement)."""
-    return ObjectPose(category, R, t, size, like.score, reconstruction=track.reconstruction)
+def _start_pose(R: np.ndarray, t: np.ndarray, score: float, track: Track) -> ObjectPose:
+    """A registration start: ``R``, ``t`` with the track's category, size and shape, without
+    the backend's extras (the refiner would widen its search from their disagreement)."""
+    return ObjectPose(track.category, R, t, track.size, score,
+                      reconstruction=track.reconstruction)
 
 
 def fuse(R_a: np.ndarray, t_a: np.ndarray, R_b: np.ndarray, t_b: np.ndarray, w: float,
@@ -358,11 +363,10 @@ class PoseTracker:
                 if agree:
                     R, t = fuse(P.rotation, P.translation, F.rotation, F.translation,
                                 cfg.fresh_weight, sym)
-                    starts.append((n, _start_pose(tr.category, R, t, P, P.size, tr), "tracked"))
+                    starts.append((n, _start_pose(R, t, P.score, tr), "tracked"))
                 else:
                     starts.append((n, P, "tracked"))
-                    starts.append((n, _start_pose(tr.category, F.rotation, F.translation, F,
-                                                  P.size, tr), "fresh"))
+                    starts.append((n, _start_pose(F.rotation, F.translation, F.score, tr), "fresh"))
             sub = [n for n, _, _ in starts]
             rbatch = ObservationBatch(frame, [batch.detections[n] for n in sub],
                                       [batch.observations[n] for n in sub],
@@ -551,13 +555,6 @@ class PoseTracker:
             if isinstance(detections, Detection):
                 raise InvalidInputError("detections must be a list of Detection, got one "
                                         "Detection: pass [detection]")
-            dets = list(detections)
-            for i, det in enumerate(dets):
-                if not isinstance(det, Detection):
-                    raise InvalidInputError(
-                        f"detections[{i}] must be a Detection, got {type(det).__name__}")
-                if det.mask.shape != frame.depth.shape:
-                    raise InvalidInputError(f"detections[{i}].mask is {det.mask.shape} but "
-                                            f"the frame is {frame.depth.shape}")
+            dets = _checked_detections(frame, detections)
         self._intrinsics = frame.intrinsics
         return dets
